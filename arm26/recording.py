@@ -21,8 +21,8 @@ A run file (format ``arm26.run/3``) holds
   :data:`EPISODE_GAP`).
 
 Crash safety: every episode's chunks are written and flushed before
-:meth:`RunWriter.write_episode` returns (``fdatasync``-ed in the background), and the summary
-goes last, so a run killed at any moment loses at most the episode in flight. :func:`read_run`
+:meth:`RunWriter.write_episode` returns (``fdatasync``-ed in the background at most
+:data:`SYNC_INTERVAL` later), and the summary goes last, so a run killed at any moment loses at most the episode in flight. :func:`read_run`
 indexes the file itself (it needs no MCAP footer or summary section), reads a cut-short file up
 to its last complete episode with a warning, and raises :class:`RecordingError` for anything
 that is not an intact arm26 run file. :meth:`RunWriter.resume` rewrites the complete episodes of
@@ -110,6 +110,10 @@ _NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 #: gain 0.5 % at levels 4-9, for 0.3-0.8 ms more.
 ZSTD_LEVEL = 1
 ZSTD_LEVEL_TRAJECTORY = 1
+#: Seconds between the background fdatasyncs of a run file (RunWriter's ``sync_interval``):
+#: syncing every episode cost ~0.3 ms of CPU per episode (1 % of a run) for power-loss safety
+#: of one episode instead of one second's worth; a kill of the process loses nothing either way.
+SYNC_INTERVAL = 1.0
 
 
 class RecordingError(ValueError):
@@ -236,16 +240,18 @@ def _put_number(row, end, a, d, neg) -> None:  # pragma: no cover
     """Write the fixed-point number a / 10**d (a >= 0; "-" first if neg) so that it ends just
     before row[end]."""
     j = end - 1
+    a = np.uint64(a)          # unsigned: division by 10 compiles to a multiply and a shift
+    ten = np.uint64(10)
     for _ in range(d):                            # the d decimals, then the integer digits
-        row[j] = np.uint8(48 + a % 10)
-        a //= 10
+        row[j] = np.uint8(48 + a % ten)
+        a //= ten
         j -= 1
     if d:
         row[j] = 46                               # "."
         j -= 1
     while True:
-        row[j] = np.uint8(48 + a % 10)
-        a //= 10
+        row[j] = np.uint8(48 + a % ten)
+        a //= ten
         j -= 1
         if a == 0:
             break
@@ -1969,6 +1975,7 @@ class _McapFile:
 # =========================================================================== writer
 #: fdatasync where the OS has it (data and size on disk; the rest of the inode may lag).
 _fdatasync = getattr(os, "fdatasync", os.fsync)
+_monotonic = time.monotonic
 
 
 def _fsync_dir(path: Path) -> None:
@@ -2000,7 +2007,11 @@ class RunWriter:
             budget, ...); stored as given and returned by ``read_run(path).config``.
         model: the ArmModel simulated; its exact MJCF is embedded.
         overwrite: replace an existing file (default: refuse, FileExistsError).
-        fsync: ``os.fsync`` after each episode (the crash-safety guarantee; on by default).
+        fsync: ``fdatasync`` the file in the background (power-loss safety; on by default);
+            a kill of the process needs no sync: every episode is flushed to the OS anyway.
+        sync_interval: with ``fsync``, sync after an episode when the last sync is at least
+            this many seconds old (default :data:`SYNC_INTERVAL`; 0: after every episode), and
+            at close. A power loss then costs at most the episodes of the last interval.
         muscle_series: ``"viewing"`` (default): the per-muscle arrays are kept once, as the
             100 Hz viewing channel ``/arm26/state`` shows them (``run.trajectory(i)`` gives
             them at :data:`VIEW_PRECISION`; ``full=True`` re-simulates them exactly);
@@ -2012,7 +2023,8 @@ class RunWriter:
     """
 
     def __init__(self, path: str | Path, config: Mapping[str, Any], model: ArmModel, *,
-                 overwrite: bool = False, fsync: bool = True, muscle_series: str = "viewing"):
+                 overwrite: bool = False, fsync: bool = True, muscle_series: str = "viewing",
+                 sync_interval: float = SYNC_INTERVAL):
         path = Path(path)
         if path.exists() and not overwrite:
             raise FileExistsError(f"{path} exists; pass overwrite=True to replace it or use "
@@ -2023,13 +2035,17 @@ class RunWriter:
             config_json = _dumps(dict(config))
         except TypeError as exc:
             raise TypeError(f"config is not JSON-serialisable: {exc}") from None
-        self._init_state(path, json.loads(config_json), model, fsync, muscle_series)
+        self._init_state(path, json.loads(config_json), model, fsync, muscle_series,
+                         sync_interval)
         self._open(environment(), resumes=[])
         self._commit()
 
     # ----------------------------------------------------------------- construction
     def _init_state(self, path: Path, config: dict, model: ArmModel, fsync: bool,
-                    muscle_series: str) -> None:
+                    muscle_series: str, sync_interval: float = SYNC_INTERVAL) -> None:
+        sync_interval = float(sync_interval)
+        if not sync_interval >= 0:
+            raise ValueError(f"sync_interval must be >= 0 seconds, got {sync_interval!r}")
         if muscle_series not in MUSCLE_SERIES:
             raise ValueError(f"muscle_series must be one of {MUSCLE_SERIES}, got "
                              f"{muscle_series!r}")
@@ -2039,7 +2055,8 @@ class RunWriter:
         self.model = model
         self.episodes: list[dict] = []
         self._fsync = fsync
-        # a worker thread runs each episode's fdatasync while the next one is simulated
+        self.sync_interval = sync_interval
+        self._last_sync = -math.inf        # a worker thread runs each episode's fdatasync while the next one is simulated
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="arm26-recording")
         self._pending_sync: Future | None = None
         self._t_next_ns = 0
@@ -2163,7 +2180,8 @@ class RunWriter:
                 trajectory's; ``best_so_far``, ``best_index``, ``is_best`` are filled in unless
                 given; ``t_start``, ``t_start_ns``, ``duration``, ``n_samples`` are set here.
 
-        On return the episode is on disk (flushed and fsync-ed).
+        On return the episode is in the operating system's hands (flushed: it survives a kill
+        of the process); it reaches the disk by the background sync (``sync_interval``).
         """
         if self._closed:
             raise ValueError(f"{self.path}: writer is closed")
@@ -2202,7 +2220,10 @@ class RunWriter:
         w.chunk([(ch[TOPIC_EPISODE], t0s, index, [summary_bytes])])
         self._file.flush()            # in the OS now: survives a SIGKILL of this process
         if self._fsync:               # on the disk (power loss) once the worker has synced
-            self._pending_sync = self._pool.submit(_fdatasync, self._file.fileno())
+            now = _monotonic()
+            if now - self._last_sync >= self.sync_interval:
+                self._last_sync = now
+                self._pending_sync = self._pool.submit(_fdatasync, self._file.fileno())
         self.episodes.append(_unplain(json.loads(summary_bytes)))
         self._t_next_ns = t0 + int(round(s["duration"] * 1e9)) + _GAP_NS
         return self.episodes[-1]
@@ -2247,6 +2268,7 @@ class RunWriter:
     @classmethod
     def resume(cls, path: str | Path, *, config: Mapping[str, Any] | None = None,
                model: ArmModel | None = None, fsync: bool = True,
+               sync_interval: float = SYNC_INTERVAL,
                muscle_series: str | None = None) -> RunWriter:
         """Reopen a run file (interrupted or finished) to append more episodes.
 
@@ -2260,6 +2282,7 @@ class RunWriter:
         Args:
             config, model, muscle_series: if given, must equal the recorded ones (ValueError
                 otherwise; a file written before muscle_series existed is "exact").
+            fsync, sync_interval: as for :class:`RunWriter`.
         """
         path = Path(path)
         with warnings.catch_warnings(record=True) as caught:
@@ -2281,7 +2304,8 @@ class RunWriter:
             raise ValueError(f"{path}: muscle_series {muscle_series!r} differs from the "
                              f"recorded {run.muscle_series!r}")
         self = cls.__new__(cls)
-        self._init_state(path, run.config, rec_model, fsync, run.muscle_series)
+        self._init_state(path, run.config, rec_model, fsync, run.muscle_series,
+                         sync_interval)
         resumes = [dict(r) for r in run.resumes]
         now_env = environment()
         resumes.append({"resumed_utc": now_env["created_utc"],

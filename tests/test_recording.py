@@ -583,6 +583,43 @@ def test_writer_refuses_bad_input(tmp_path, model):
     assert len(read_run(path)) == 1
 
 
+def test_background_sync_interval(tmp_path, model, monkeypatch):
+    """fdatasync: after every episode with sync_interval 0; with the default interval at the
+    first episode and again only once the interval has passed; always at close; the file is the
+    same whatever the syncing."""
+    synced = []
+    monkeypatch.setattr(rec, "_fdatasync", lambda fd: synced.append(fd))
+    clock = [100.0]
+    monkeypatch.setattr(rec, "_monotonic", lambda: clock[0])
+    trajs = [synthetic(model, k, n=60) for k in range(4)]
+    files = {}
+    for interval in (0.0, rec.SYNC_INTERVAL):
+        path = tmp_path / f"s{interval}.mcap"
+        with RunWriter(path, CONFIG, model, sync_interval=interval) as w:
+            w._pool.shutdown(wait=True)              # run the background syncs at once
+            w._pool = rec.ThreadPoolExecutor(max_workers=1)
+            opened = len(synced)
+            counts = []
+            for k, tr in enumerate(trajs):
+                clock[0] += 0.4                      # 0.4 s per episode
+                w.write_episode(k, tr, summary(tr, float(k)))
+                w._wait_sync()
+                counts.append(len(synced) - opened)
+        assert len(synced) > opened + counts[-1]     # and at close
+        files[interval] = counts
+        assert [e["J_total"] for e in read_run(path).episodes] == [0.0, 1.0, 2.0, 3.0]
+    assert files[0.0] == [1, 2, 3, 4]
+    assert files[rec.SYNC_INTERVAL] == [1, 1, 1, 2]   # at 0.4 s, then 1.2 s after it
+    with pytest.raises(ValueError, match="sync_interval"):
+        RunWriter(tmp_path / "bad.mcap", CONFIG, model, sync_interval=-1)
+    def messages(path):
+        with open(path, "rb") as f:
+            return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages(
+                topics=["/arm26/trajectory", "/arm26/state", "/tf", "/arm26/episode"])]
+
+    assert messages(tmp_path / "s0.0.mcap") == messages(tmp_path / f"s{rec.SYNC_INTERVAL}.mcap")
+
+
 def test_muscle_series_choice_and_old_files(tmp_path, model, monkeypatch):
     """muscle_series is "viewing" or "exact" (else ValueError); a file without the
     arm26.recording metadata (written before the choice existed) reads as "exact"."""

@@ -22,11 +22,12 @@ A run file (format ``arm26.run/3``) holds
 
 Crash safety: every episode's chunks are written and flushed before
 :meth:`RunWriter.write_episode` returns (``fdatasync``-ed in the background at most
-:data:`SYNC_INTERVAL` later), and the summary goes last, so a run killed at any moment loses at most the episode in flight. :func:`read_run`
-indexes the file itself (it needs no MCAP footer or summary section), reads a cut-short file up
-to its last complete episode with a warning, and raises :class:`RecordingError` for anything
-that is not an intact arm26 run file. :meth:`RunWriter.resume` rewrites the complete episodes of
-such a file into a fresh one, atomically replaces the original and continues appending.
+:data:`SYNC_INTERVAL` later), and the summary goes last, so a run killed at any moment loses
+at most the episode in flight. :func:`read_run` indexes the file itself (it needs no MCAP
+footer or summary section), reads a cut-short file up to its last complete episode with a
+warning, and raises :class:`RecordingError` for anything that is not an intact arm26 run file.
+:meth:`RunWriter.resume` rewrites the complete episodes of such a file into a fresh one,
+atomically replaces the original and continues appending.
 
 ``run.trajectory(i, full=True)`` re-simulates an episode from the embedded MJCF, the logged u
 and settings, checks it against every stored array and returns it at full resolution.
@@ -2056,7 +2057,8 @@ class RunWriter:
         self.episodes: list[dict] = []
         self._fsync = fsync
         self.sync_interval = sync_interval
-        self._last_sync = -math.inf        # a worker thread runs each episode's fdatasync while the next one is simulated
+        self._last_sync = -math.inf
+        # a worker thread runs the fdatasyncs while the next episodes are simulated
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="arm26-recording")
         self._pending_sync: Future | None = None
         self._t_next_ns = 0

@@ -1,12 +1,19 @@
 """``python -m arm26.bench record``: what recording costs (docs/recording.md).
 
-Simulates N episodes twice in the same process, once bare and once writing every episode to a
-run file, alternating the two passes ``--repeat`` times, and reports
+Two measurements, each in one process, recording on and off alternated:
 
-* the overhead: the extra CPU time of this process in the recording pass as a fraction of the
-  bare pass (median over the repeats; the target is checked on it, since CPU time is less
-  disturbed by other processes on a shared machine), the same in wall time, and the time
-  spent inside ``RunWriter.write_episode``;
+* the run: ``--run ITERS`` (default 100; 0 skips it) runs the experiment of ``python -m
+  arm26.run`` (GP-UCB, cost je, point-to-manifold, 10 initial points + ITERS) ``--run-repeat``
+  times with recording and as often with a recorder that keeps the summaries but writes no
+  episode, and reports what recording adds to the run time (wall and CPU time; medians over
+  the repeats). This is the target of issue 5, "recording adds at most 10 % to the run time";
+  ``--run 600`` is the default run of ``python -m arm26.run``.
+* the simulation loop, the worst case (a run whose optimiser and costs took no time): simulates
+  N episodes twice, once bare and once writing every episode to a run file, alternating the two
+  passes ``--repeat`` times, and reports the extra CPU time of this process in the recording
+  pass as a fraction of the bare pass (median over the repeats; CPU time is less disturbed by
+  other processes on a shared machine), the same in wall time, and the time spent inside
+  ``RunWriter.write_episode``;
 * bytes per episode, split into the trajectory chunk, the viewing channels and the summary
   (each with its message indexes), per second of movement, and the projected size of a
   600-episode run file; the trajectory message split into the full-rate block (q, qd, qdd,
@@ -20,18 +27,21 @@ the episode length (default: free duration, until the hand is at rest or the 5 s
 ``--muscle-series`` picks where the file keeps the muscle arrays (default ``viewing``).
 
 Targets (issue 5): a 600-episode file of at most 50 MB; recording adds at most 10 % to the run
-time. ``--check`` exits 1 when a target is missed.
+time (checked on the run measurement, or on the simulation loop with ``--run 0``). ``--check``
+exits 1 when a target is missed.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -43,8 +53,15 @@ TARGET_OVERHEAD = 0.10
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m arm26.bench record",
                                 description="Recording overhead and run-file size.")
-    p.add_argument("--episodes", type=int, default=20, help="episodes per pass (default 20)")
-    p.add_argument("--repeat", type=int, default=3, help="bare/recording pass pairs (default 3)")
+    p.add_argument("--episodes", type=int, default=50,
+                   help="episodes per pass of the simulation loop (default 50)")
+    p.add_argument("--repeat", type=int, default=5,
+                   help="bare/recording pass pairs of the simulation loop (default 5)")
+    p.add_argument("--run", type=int, default=100, metavar="ITERS",
+                   help="BO iterations of the run measurement (default 100; 600 is the "
+                        "default run; 0: skip it)")
+    p.add_argument("--run-repeat", type=int, default=1,
+                   help="run pairs, with and without recording (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the stimulations")
     p.add_argument("--mix", choices=("random", "optimiser"), default="random",
                    help="stimulations: uniform random, or those a BO run asks for")
@@ -78,6 +95,50 @@ def _optimiser_stimulations(arm26, model, n: int, seed: int, duration) -> np.nda
         opt.tell(u, J)
         out.append(u)
     return np.array(out)
+
+
+def _measure_runs(model, iters: int, repeat: int, seed: int, scratch: Path) -> dict:
+    """Wall and CPU seconds of ``repeat`` runs of the experiment with recording and as many
+    without (alternating which goes first), and the time the recorded runs spent recording.
+    Both from the start of the run to the closed file; the result a run builds afterwards from
+    its file (which reads it back) is left out of both."""
+    from unittest import mock
+
+    from . import experiment
+    from .recording import RunWriter
+
+    class SummariesOnly(RunWriter):
+        """Keeps the episode summaries, as the run loop reads them, but writes no episode."""
+
+        def write_episode(self, index, traj, summary):
+            s = self._complete_summary(index, traj, summary)
+            self.episodes.append(s)
+            self._t_next_ns += int(round(s["duration"] * 1e9))
+            return s
+
+    out: dict[str, list[float]] = {"wall_on": [], "cpu_on": [], "wall_off": [], "cpu_off": [],
+                                   "record": []}
+    for r in range(repeat):
+        for on in ((True, False) if r % 2 == 0 else (False, True)):
+            print(f"  ... run {r + 1}/{repeat} {'with' if on else 'without'} recording "
+                  f"(10 + {iters} episodes)", flush=True)
+            path = scratch / f"run_{r}_{int(on)}.mcap"
+            with contextlib.ExitStack() as stack:
+                if not on:
+                    stack.enter_context(mock.patch.object(experiment, "RunWriter",
+                                                          SummariesOnly))
+                stack.enter_context(mock.patch.object(
+                    experiment, "_result", lambda *a: SimpleNamespace(timings=a[5])))
+                t0, c0 = time.perf_counter(), time.process_time()
+                res = experiment.run_experiment(model, cost="je", iters=iters, seed=seed,
+                                                path=path)
+            key = "on" if on else "off"
+            out[f"wall_{key}"].append(time.perf_counter() - t0)
+            out[f"cpu_{key}"].append(time.process_time() - c0)
+            if on:
+                out["record"].append(res.timings["record"])
+            path.unlink()
+    return out
 
 
 def file_breakdown(path: Path) -> dict[str, int]:
@@ -156,8 +217,9 @@ def block_sizes(trajs, model) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; print the figures; return the exit code."""
     args = _parser().parse_args(argv)
-    if args.episodes < 1 or args.repeat < 1:
-        print("error: --episodes and --repeat must be at least 1", file=sys.stderr)
+    if args.episodes < 1 or args.repeat < 1 or args.run_repeat < 1 or args.run < 0:
+        print("error: --episodes, --repeat and --run-repeat must be at least 1, --run at "
+              "least 0", file=sys.stderr)
         return 2
     import arm26
     from arm26.recording import RunWriter, read_run
@@ -219,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
                     run.trajectory(i)
                 t_read = (time.perf_counter() - t0) / len(run)
                 blocks = block_sizes(trajs, model)
+        runs = _measure_runs(model, args.run, args.run_repeat, args.seed, scratch) \
+            if args.run else None
 
     n_ep = args.episodes
     t_bare = statistics.median(bare)
@@ -246,9 +310,26 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  inside write_episode     {1e3 * t_w / n_ep:8.2f} ms/episode "
           f"({t_w / t_bare:.1%} of bare; CPU of the calling thread {1e3 * c_w / n_ep:.2f} ms)")
     print(f"  run.trajectory(i)        {1e3 * t_read:8.2f} ms/episode (reading back)")
-    mark = "ok" if overhead <= TARGET_OVERHEAD else "MISSED"
     print(f"  overhead, wall time      {wall_overhead:8.1%}")
-    print(f"  overhead, CPU time       {overhead:8.1%}   target <= {TARGET_OVERHEAD:.0%}: {mark}")
+    if runs is None:
+        mark = "ok" if overhead <= TARGET_OVERHEAD else "MISSED"
+        print(f"  overhead, CPU time       {overhead:8.1%}   target <= {TARGET_OVERHEAD:.0%}: "
+              f"{mark}")
+    else:
+        print(f"  overhead, CPU time       {overhead:8.1%}   (the worst case: no optimiser)")
+        med = {k: statistics.median(v) for k, v in runs.items()}
+        run_wall = (med["wall_on"] - med["wall_off"]) / med["wall_off"]
+        overhead = (med["cpu_on"] - med["cpu_off"]) / med["cpu_off"]
+        mark = "ok" if overhead <= TARGET_OVERHEAD else "MISSED"
+        print(f"  the run: python -m arm26.run --cost je --iters {args.run} (10 + {args.run} "
+              f"episodes; {args.run_repeat} pair(s), medians)")
+        print(f"    without recording      {med['wall_off']:8.2f} s  (CPU {med['cpu_off']:.2f} s;"
+              " the summaries kept, no episode written)")
+        print(f"    with recording         {med['wall_on']:8.2f} s  (CPU {med['cpu_on']:.2f} s; "
+              f"in write_episode {med['record']:.2f} s)")
+        print(f"    overhead, wall time    {run_wall:8.1%}")
+        print(f"    overhead, CPU time     {overhead:8.1%}   target <= {TARGET_OVERHEAD:.0%}: "
+              f"{mark}")
     print(f"  bytes per episode        {per_ep / 1e3:8.1f} kB  ({per_s / 1e3:.1f} kB per second "
           "of movement)")
     for key in ("trajectory", "viewing", "summary"):

@@ -24,9 +24,22 @@ def test_bench_bo_tiny(capsys):
 
 def test_bench_record_tiny(capsys, tmp_path):
     code = main(["record", "--episodes", "2", "--repeat", "1", "--duration", "0.1",
-                 "--dir", str(tmp_path)])
+                 "--dir", str(tmp_path), "--run", "1"])
     assert code in (0, 1)
-    assert capsys.readouterr().out.strip()
+    out = capsys.readouterr().out
+    for row in ("inside write_episode", "the worst case", "without recording",
+                "with recording", "600-episode run file"):
+        assert row in out
+    assert list(tmp_path.iterdir()) == []          # scratch files removed
+
+
+def test_bench_record_without_the_run(capsys, tmp_path):
+    code = main(["record", "--episodes", "2", "--repeat", "1", "--duration", "0.1",
+                 "--dir", str(tmp_path), "--run", "0"])
+    assert code in (0, 1)
+    out = capsys.readouterr().out
+    assert "target <= 10%" in out and "without recording" not in out
+    assert main(["record", "--run", "-1"]) == 2
 
 
 @pytest.mark.parametrize("argv", [[], ["nope"]])

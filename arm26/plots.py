@@ -9,7 +9,10 @@ figure to a PNG.
   start posture (Fig. 3);
 * :func:`speed_profiles`: tangential hand speed over time (Fig. 4);
 * :func:`stimulations`: the held muscle stimulations as a bar chart;
-* :func:`best_so_far`: best-so-far J_total over episodes (Fig. 7).
+* :func:`best_so_far`: best-so-far J_total over episodes (Fig. 7);
+* :func:`hand_path_panels`: several :func:`hand_paths` panels in one figure (Figs. 3, 5, S1);
+* :func:`boxplots`: J_total of every evaluation, one box per run (Fig. 6);
+* :func:`measure_bars`: movement measures per cost, with a reference band (Fig. S2).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 __all__ = ["hand_paths", "speed_profiles", "stimulations", "best_so_far", "posture", "save",
-           "new_figure"]
+           "new_figure", "hand_path_panels", "boxplots", "measure_bars"]
 
 #: Size of the single-panel figures [inch].
 FIGSIZE = (6.0, 4.5)
@@ -190,4 +193,86 @@ def best_so_far(curves: Mapping[str, Sequence[float]] | Sequence[Sequence[float]
     ax.set_title(title or "best so far")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
+    return fig
+
+
+def _grid(n: int, ncols: int, panel: tuple[float, float]) -> tuple[Figure, list[Axes]]:
+    """A Figure with n panels on a grid of ``ncols`` columns (no pyplot); unused cells hidden."""
+    ncols = max(1, min(ncols, n))
+    nrows = -(-n // ncols)
+    fig = Figure(figsize=(panel[0] * ncols, panel[1] * nrows), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = list(fig.subplots(nrows, ncols, squeeze=False).ravel())
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    return fig, axes[:n]
+
+
+def hand_path_panels(panels: Sequence[tuple[str, Sequence[Any], Any]], model: Any,
+                     ncols: int = 4, title: str | None = None,
+                     panel: tuple[float, float] = (4.0, 3.6)) -> Figure:
+    """One :func:`hand_paths` panel per ``(title, trajectories, task)`` (Figs. 3, 5, S1: the
+    best paths of each cost), sharing the axis limits so that panels compare at a glance."""
+    fig, axes = _grid(len(panels), ncols, panel)
+    for ax, (name, trajs, task) in zip(axes, panels, strict=True):
+        hand_paths(trajs, task, model, ax=ax, title=name)
+        if ax.get_legend() is not None and ax is not axes[0]:
+            ax.get_legend().remove()                   # one legend (the first panel) is enough
+    lims = np.array([ax.get_xlim() + ax.get_ylim() for ax in axes])
+    for ax in axes:
+        ax.set_xlim(lims[:, 0].min(), lims[:, 1].max())
+        ax.set_ylim(lims[:, 2].min(), lims[:, 3].max())
+        ax.set_aspect("equal", adjustable="box")      # the shared limits stay as set
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def boxplots(groups: Mapping[str, Sequence[Any]], ax: Axes | None = None,
+             title: str | None = None, log: bool = True, ylabel: str = "J_total") -> Figure:
+    """Box plots (whiskers at 1.5 IQR, outliers as points) of the values of each run, grouped:
+    ``groups`` maps a group name (e.g. "random testing") to its runs' value arrays; each group
+    gets its own colour (Fig. 6). ``log``: logarithmic axis when every value is > 0."""
+    fig, ax = _axes(ax, (7.0, 4.5))
+    data, labels, colors = [], [], []
+    for g, (name, runs) in enumerate(groups.items()):
+        for k, values in enumerate(runs):
+            data.append(np.asarray(values, dtype=float)[np.isfinite(values)])
+            labels.append(f"{name} {k + 1}")
+            colors.append(f"C{g}")
+    box = ax.boxplot(data, whis=1.5, patch_artist=True, showmeans=True,
+                     flierprops={"markersize": 2, "alpha": 0.5})
+    for patch, c in zip(box["boxes"], colors, strict=True):
+        patch.set_facecolor(c)
+        patch.set_alpha(0.45)
+    ax.set_xticks(np.arange(1, len(labels) + 1), labels, rotation=20, ha="right")
+    if log and data and all(d.size and np.all(d > 0) for d in data):
+        ax.set_yscale("log")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title or "every evaluation")
+    return fig
+
+
+def measure_bars(values: Mapping[str, Mapping[str, float]], measures: Sequence[tuple[str, str]],
+                 reference: Mapping[str, tuple[float, float]] | None = None,
+                 title: str | None = None, ncols: int = 2) -> Figure:
+    """One panel per measure, one bar per cost (Fig. S2). ``values``: cost -> {measure: value};
+    ``measures``: (key, axis label) pairs; ``reference``: measure -> (mean, sd) of recorded
+    movements, drawn as a line with a +-1 sd band (the bars' distance from it is the error)."""
+    fig, axes = _grid(len(measures), ncols, (5.0, 3.2))
+    names = list(values)
+    x = np.arange(len(names))
+    for ax, (key, label) in zip(axes, measures, strict=True):
+        v = np.array([values[n].get(key, np.nan) for n in names], dtype=float)
+        ax.bar(x, np.nan_to_num(v), color="C0")
+        if reference is not None and key in reference:
+            mean, sd = reference[key]
+            ax.axhline(mean, color="C3", lw=1.5, label="recorded mean +- sd")
+            ax.axhspan(mean - sd, mean + sd, color="C3", alpha=0.15)
+            ax.legend(fontsize=8)
+        ax.axhline(0.0, color="0.4", lw=0.8)
+        ax.set_xticks(x, names)
+        ax.set_ylabel(label)
+    if title:
+        fig.suptitle(title)
     return fig

@@ -423,7 +423,8 @@ def _row(result) -> dict:
 
 def run_job(job: dict, progress: Callable | None = None) -> dict:
     """Run (or resume) one job and write its JSON and figures; returns the table row with the
-    paths under ``outputs``. Used in-process and in worker processes."""
+    paths under ``outputs``. Used in-process and in worker processes. A job with a ``path``
+    writes that file, or continues it when it exists (its configuration must match)."""
     from .experiment import resume_experiment, run_experiment
 
     if job.get("resume"):
@@ -433,12 +434,14 @@ def run_job(job: dict, progress: Callable | None = None) -> dict:
         from .tasks import task_from_dict
 
         model = load_model(job["model"])
+        path = job.get("path")          # a fixed file (python -m arm26.paper): continued if there
         result = run_experiment(
             model, task_from_dict(job["task"]), job["cost"], optimizer=job["optimizer"],
             iters=job["iters"], n_init=job["n_init"], beta=job["beta"],
             restarts=job["restarts"], seed=job["seed"], duration=job["duration"],
             out_dir=job["out"], progress=progress, sim=job["sim"],
-            batch_size=job["batch_size"], cost_options=job.get("cost_options"))
+            batch_size=job["batch_size"], cost_options=job.get("cost_options"), path=path,
+            resume=path if path is not None and Path(path).exists() else None)
     stem = result.path.resolve().with_suffix("")
     outputs = {"mcap": str(result.path.resolve())}
     if job.get("figures", True):
@@ -455,6 +458,23 @@ def _worker(job: dict, run_id: int) -> dict | None:
 
 
 # ============================================================================ many runs
+def _name(job: dict) -> str:
+    return str(job.get("label", job["cost"]))
+
+
+def run_many(jobs: list[dict], n_jobs: int, display: ProgressDisplay
+             ) -> tuple[list[dict], list[BaseException], list[tuple[str, BaseException]]]:
+    """Run the jobs, ``n_jobs`` at a time in worker processes (1: in this process):
+    ``(rows, interrupted, failed)``: the table rows of the finished runs in job order, the
+    interruptions (the first one's ``signum`` is the stop signal received), and
+    ``(name, exception)`` of the runs that failed (a failing run does not stop the others)."""
+    n_jobs = min(n_jobs, len(jobs))
+    if n_jobs > 1:
+        display.labels = {i: _name(job) for i, job in enumerate(jobs)}
+        return _run_parallel(jobs, n_jobs, display)
+    return _run_sequential(jobs, display)
+
+
 def _run_sequential(jobs: list[dict], display: ProgressDisplay) -> tuple[list, list, list]:
     from .experiment import ExperimentInterrupted
 
@@ -469,7 +489,7 @@ def _run_sequential(jobs: list[dict], display: ProgressDisplay) -> tuple[list, l
             interrupted.append(exc)
             break
         except Exception as exc:  # a failing run does not stop the others
-            failed.append((job["cost"], exc))
+            failed.append((_name(job), exc))
         finally:
             display.run_finished()
     display.close()
@@ -562,10 +582,10 @@ def _collect(jobs: list[dict], results: dict[int, Any],
         if isinstance(r, ExperimentInterrupted):
             interrupted.append(r)
         elif isinstance(r, BaseException):
-            failed.append((jobs[i]["cost"], r))
+            failed.append((_name(jobs[i]), r))
         elif r is not None:
             rows.append(r)
-    not_started = [jobs[i]["cost"] for i in sorted(results) if results[i] is None]
+    not_started = [_name(jobs[i]) for i in sorted(results) if results[i] is None]
     if signum is not None:
         stop = KeyboardInterrupt(f"runs not started: {', '.join(not_started)}"
                                  if not_started else "interrupted")
@@ -659,14 +679,8 @@ def main(argv: list[str] | None = None) -> int:
     display = ProgressDisplay(sys.stderr, enabled=not args.quiet, n_runs=len(jobs))
     for i, job in enumerate(jobs):
         display.runs[i] = (0, job["n_init"] + job["iters"], math.inf, 0)
-    n_jobs = min(args.jobs, len(jobs))
-    if n_jobs > 1:
-        display.labels = {i: job["cost"] for i, job in enumerate(jobs)}
     try:
-        if n_jobs > 1:
-            rows, interrupted, failed = _run_parallel(jobs, n_jobs, display)
-        else:
-            rows, interrupted, failed = _run_sequential(jobs, display)
+        rows, interrupted, failed = run_many(jobs, args.jobs, display)
     except KeyboardInterrupt:   # outside a run's episodes (e.g. while drawing its figures)
         display.close()
         print("interrupted", file=sys.stderr)

@@ -187,3 +187,44 @@ def test_recorded_movements_give_errors(tiny_study, tmp_path):
 def test_bad_arguments(argv, tmp_path, capsys):
     assert main(["--out", str(tmp_path), *argv]) == 2
     assert capsys.readouterr().err.strip()
+
+
+def test_interrupted_study_continues(tmp_path):
+    """Ctrl-C in the middle of a run: exit 130, the file readable and partial; the same command
+    again finishes it with the episodes of an uninterrupted run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    import warnings
+
+    args = ["--iters", "60", "--init", "2", "--repeats", "2", "--compare", "2", "--time-cap",
+            "0.3", "--fixed-duration", "0.3", "--quiet", "--shard", "0/22"]
+    settings = Settings(iters=60, n_init=2, repeats=2, compare=2, time_cap=0.3,
+                        fixed_duration=0.3)
+    first = plan(settings)[0]
+    out = tmp_path / "cut"
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    proc = subprocess.Popen([sys.executable, "-m", "arm26.paper", "--out", str(out), *args],
+                            env=env, stderr=subprocess.PIPE, text=True)
+    path = run_path(out, first)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)     # the file is being written
+            if path.exists() and len(read_run(path).episodes) >= 10:
+                break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "when the same command runs again" in err
+    n_cut = len(read_run(path).episodes)
+    assert 10 <= n_cut < 62
+    assert main(["--out", str(out), *args]) == 0
+    whole = tmp_path / "whole"
+    assert main(["--out", str(whole), *args]) == 0
+    a, b = read_run(path).episodes, read_run(run_path(whole, first)).episodes
+    assert len(a) == 62
+    assert [(e["u"], e["J_total"]) for e in a] == [(e["u"], e["J_total"]) for e in b]

@@ -738,7 +738,8 @@ def _execute(model: ArmModel, task: Task, config: dict, path: Path,
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             _check_resume_config(path, read_run(path).config, config)
-            writer = RunWriter.resume(path, model=model, fsync=fsync)
+            writer = RunWriter.resume(path, model=model, fsync=fsync, config_update={
+                k: config[k] for k in _RESUMABLE_KEYS})
         episodes = list(writer.episodes)
     else:
         writer = RunWriter(path, config, model, fsync=fsync)

@@ -2271,6 +2271,7 @@ class RunWriter:
     def resume(cls, path: str | Path, *, config: Mapping[str, Any] | None = None,
                model: ArmModel | None = None, fsync: bool = True,
                sync_interval: float = SYNC_INTERVAL,
+               config_update: Mapping[str, Any] | None = None,
                muscle_series: str | None = None) -> RunWriter:
         """Reopen a run file (interrupted or finished) to append more episodes.
 
@@ -2285,6 +2286,9 @@ class RunWriter:
             config, model, muscle_series: if given, must equal the recorded ones (ValueError
                 otherwise; a file written before muscle_series existed is "exact").
             fsync, sync_interval: as for :class:`RunWriter`.
+            config_update: keys of the configuration that change with this resume (an
+                experiment's larger budget: ``iters``, ``budget``); the new file records the
+                updated configuration and the ``arm26.resume`` record the old values.
         """
         path = Path(path)
         with warnings.catch_warnings(record=True) as caught:
@@ -2305,12 +2309,20 @@ class RunWriter:
         if muscle_series is not None and muscle_series != run.muscle_series:
             raise ValueError(f"{path}: muscle_series {muscle_series!r} differs from the "
                              f"recorded {run.muscle_series!r}")
+        new_config = dict(run.config)
+        changed = {}
+        if config_update:
+            update = json.loads(_dumps(dict(config_update)))
+            changed = {k: run.config.get(k) for k, v in update.items()
+                       if run.config.get(k) != v}
+            new_config.update(update)
         self = cls.__new__(cls)
-        self._init_state(path, run.config, rec_model, fsync, run.muscle_series,
+        self._init_state(path, new_config, rec_model, fsync, run.muscle_series,
                          sync_interval)
         resumes = [dict(r) for r in run.resumes]
         now_env = environment()
-        resumes.append({"resumed_utc": now_env["created_utc"],
+        resumes.append({**({"config_was": _dumps(changed)} if changed else {}),
+                        "resumed_utc": now_env["created_utc"],
                         "kept_episodes": str(len(run.episodes)),
                         "was_complete": "true" if run.complete else "false",
                         "dropped": "; ".join(dropped),

@@ -213,7 +213,12 @@ def test_resume_with_a_larger_budget(default_model, tmp_path):
     res = resume_experiment(short.path, iters=6, fsync=False)
     np.testing.assert_array_equal(res.J, ref.J)
     np.testing.assert_array_equal(res.U, ref.U)
-    assert read_run(short.path).resumes
+    rec = read_run(short.path)
+    assert rec.resumes
+    # the file records the new budget; the resume record the old one
+    assert (rec.config["iters"], rec.config["budget"]) == (6, ref.config["budget"])
+    assert json.loads(rec.resumes[-1]["config_was"]) == {"iters": 2,
+                                                         "budget": short.config["budget"]}
 
 
 def test_resume_checks_the_configuration(default_model, tmp_path):

@@ -355,6 +355,75 @@ def _rows_ok(X, lim):  # pragma: no cover
     return ok
 
 
+@numba.njit(cache=True, error_model="numpy")
+def _state_matrix(X, idx, episode, t, arrays, u) -> None:  # pragma: no cover
+    """X[r] = the numbers of /arm26/state at sample idx[r], in layout order: episode, t, then
+    the (n, k) ``arrays`` q, qd, tau, hand, then the hand speed |hand_vel|, then u, then the
+    muscle arrays (the tuple's last five: hand_vel, gamma, act, l_ce, f_mtu; hand_vel gives
+    the speed only)."""
+    for r in range(idx.shape[0]):
+        i = idx[r]
+        X[r, 0] = episode
+        X[r, 1] = t[i]
+        c = 2
+        for a in arrays[:4]:
+            for k in range(a.shape[1]):
+                X[r, c] = a[i, k]
+                c += 1
+        hv = arrays[4]
+        X[r, c] = np.hypot(hv[i, 0], hv[i, 1])
+        c += 1
+        for k in range(u.shape[0]):
+            X[r, c] = u[k]
+            c += 1
+        for a in arrays[5:]:
+            for k in range(a.shape[1]):
+                X[r, c] = a[i, k]
+                c += 1
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _tf_matrix(out, q, stamps, joint, pos, quat, jpos, axis, ref) -> None:  # pragma: no cover
+    """out[r] = sec, nsec of stamps[r], then per frame f translation (3) and rotation (x, y, z,
+    w) relative to its parent at joint angles q[r] (n, n_joints): the operations of
+    :meth:`_Viewer.frame_poses` on scalars (joint[f] < 0: a fixed frame)."""
+    for r in range(q.shape[0]):
+        out[r, 0] = stamps[r] // 1_000_000_000
+        out[r, 1] = stamps[r] % 1_000_000_000
+        for f in range(joint.shape[0]):
+            c = 2 + 7 * f
+            px, py, pz = pos[f, 0], pos[f, 1], pos[f, 2]
+            w, x, y, z = quat[f, 0], quat[f, 1], quat[f, 2], quat[f, 3]
+            j = joint[f]
+            if j >= 0:
+                half = 0.5 * (q[r, j] - ref[f])
+                cw, sn = np.cos(half), np.sin(half)
+                a0, a1, a2, a3 = cw, sn * axis[f, 0], sn * axis[f, 1], sn * axis[f, 2]
+                # quat * (a0, a1, a2, a3)
+                rw = a0 * w - a1 * x - a2 * y - a3 * z
+                rx = a0 * x + a1 * w - a2 * z + a3 * y
+                ry = a0 * y + a1 * z + a2 * w - a3 * x
+                rz = a0 * z - a1 * y + a2 * x + a3 * w
+                jx, jy, jz = jpos[f, 0], jpos[f, 1], jpos[f, 2]
+                if jx != 0.0 or jy != 0.0 or jz != 0.0:
+                    # the body turns about the joint anchor: p = pos + quat (jpos - R jpos)
+                    tx = 2.0 * (a2 * jz - a3 * jy)
+                    ty = 2.0 * (a3 * jx - a1 * jz)
+                    tz = 2.0 * (a1 * jy - a2 * jx)
+                    sx = jx - (jx + a0 * tx + (a2 * tz - a3 * ty))
+                    sy = jy - (jy + a0 * ty + (a3 * tx - a1 * tz))
+                    sz = jz - (jz + a0 * tz + (a1 * ty - a2 * tx))
+                    tx = 2.0 * (y * sz - z * sy)
+                    ty = 2.0 * (z * sx - x * sz)
+                    tz = 2.0 * (x * sy - y * sx)
+                    px = px + (sx + w * tx + (y * tz - z * ty))
+                    py = py + (sy + w * ty + (z * tx - x * tz))
+                    pz = pz + (sz + w * tz + (x * ty - y * tx))
+                w, x, y, z = rw, rx, ry, rz
+            out[r, c], out[r, c + 1], out[r, c + 2] = px, py, pz
+            out[r, c + 3], out[r, c + 4], out[r, c + 5], out[r, c + 6] = x, y, z, w
+
+
 # =========================================================================== trajectory codec
 #: Version of the trajectory message written (1: every array at full rate; 2: the muscle
 #: arrays at 100 Hz; 3: below: tau predicted by the arm's dynamics, the muscle arrays stored
@@ -1525,6 +1594,17 @@ class _Viewer:
         # follow MuJoCo's joint order)
         self._jnt = [(m.jnt_pos[j].copy(), m.jnt_axis[j].copy(),
                       float(m.qpos0[m.jnt_qposadr[j]])) for j in range(m.njnt)]
+        # the same per frame as arrays for _tf_matrix: joint (-1 fixed), pos, quat, joint
+        # anchor, axis, reference angle
+        jnt = [self._jnt[j] if j >= 0 else (np.zeros(3), np.zeros(3), 0.0)
+               for _, _, j in self.frames]
+        self._frame_table = (
+            np.array([j for _, _, j in self.frames], dtype=np.int64),
+            np.array([p for p, _ in self._statics], dtype=np.float64),
+            np.array([q for _, q in self._statics], dtype=np.float64),
+            np.array([a for a, _, _ in jnt], dtype=np.float64),
+            np.array([x for _, x, _ in jnt], dtype=np.float64),
+            np.array([r for _, _, r in jnt], dtype=np.float64))
         parts = ['{"transforms":[']
         for i, (parent, child, _) in enumerate(self.frames):
             parts += [("," if i else "") + '{"timestamp":{"sec":', (0, _DEC["sec"]),
@@ -1653,10 +1733,9 @@ class _Viewer:
             idx, times, state = idx[ok], times[ok], state[ok]
         rows = self.tf_rows(idx.size)
         tf_times = times[rows]
-        sec, nsec = np.divmod(tf_times, 1_000_000_000)
-        poses = self.frame_poses(traj.q[idx[rows]])
-        tf = np.column_stack([sec, nsec] + [np.column_stack([p, r[:, 1:], r[:, :1]])
-                                             for p, r in poses])
+        tf = np.empty((rows.size, self.tf_layout.ncols))
+        _tf_matrix(tf, np.ascontiguousarray(traj.q[idx[rows]], dtype=np.float64), tf_times,
+                   *self._frame_table)
         good = self.tf_layout.finite_rows(tf)
         if not good.all():
             tf_times, tf = tf_times[good], tf[good]
@@ -1664,22 +1743,15 @@ class _Viewer:
                 self.tf_layout.render_matrix(tf, prefix))
 
     def state_rows(self, traj: Trajectory, idx: np.ndarray, episode: int) -> np.ndarray:
-        """The numbers of /arm26/state at the samples idx, (n, columns) in layout order."""
+        """The numbers of /arm26/state at the samples idx, (n, columns) in layout order:
+        episode, t, q, qd, tau, hand, hand speed, u, gamma, act, l_ce, f_mtu (compiled:
+        :func:`_state_matrix`)."""
         X = np.empty((idx.size, self.state_layout.ncols))
-        X[:, 0] = episode
-        X[:, 1] = traj.t[idx]
-        at = 2
-        for name in ("q", "qd", "tau", "hand"):
-            a = getattr(traj, name)
-            X[:, at:at + a.shape[1]] = a[idx]
-            at += a.shape[1]
-        hv = traj.hand_vel[idx]
-        X[:, at] = np.hypot(hv[:, 0], hv[:, 1])
-        X[:, at + 1:at + 1 + self._nm] = np.asarray(traj.u, dtype=float)
-        at += 1 + self._nm
-        for name in ("gamma", "act", "l_ce", "f_mtu"):
-            X[:, at:at + self._nm] = getattr(traj, name)[idx]
-            at += self._nm
+        arrays = tuple(np.ascontiguousarray(getattr(traj, name), dtype=np.float64) for name in
+                       ("q", "qd", "tau", "hand", "hand_vel", "gamma", "act", "l_ce", "f_mtu"))
+        _state_matrix(X, np.ascontiguousarray(idx, dtype=np.int64), float(episode),
+                      np.ascontiguousarray(traj.t, dtype=np.float64), arrays,
+                      np.ascontiguousarray(traj.u, dtype=np.float64))
         return X
 
 

@@ -551,6 +551,33 @@ def test_frame_transforms_match_mujoco(model):
 
 
 
+def test_compiled_viewing_rows_match_the_reference(model):
+    """_tf_matrix does frame_poses' operations (the reference checked against MuJoCo above) and
+    state_rows gathers the trajectory's values, in the layout's order."""
+    from arm26.recording import _tf_matrix
+
+    viewer = _Viewer(model)
+    rng = np.random.default_rng(4)
+    q = rng.uniform([-0.5, 0.1], [2.0, 2.5], size=(40, 2))
+    stamps = rng.integers(0, 10**12, size=40)
+    out = np.empty((40, viewer.tf_layout.ncols))
+    _tf_matrix(out, q, stamps, *viewer._frame_table)
+    sec, nsec = np.divmod(stamps, 1_000_000_000)
+    ref = np.column_stack([sec, nsec] + [np.column_stack([p, r[:, 1:], r[:, :1]])
+                                         for p, r in viewer.frame_poses(q)])
+    np.testing.assert_allclose(out, ref, rtol=0, atol=1e-15)
+    tr = synthetic(model, 5, n=120)
+    idx = _Viewer.sample_indices(tr)
+    X = viewer.state_rows(tr, idx, 7)
+    nj, nm = 2, model.n_muscles
+    expect = np.column_stack(
+        [np.full(idx.size, 7.0), tr.t[idx], tr.q[idx], tr.qd[idx], tr.tau[idx], tr.hand[idx],
+         np.hypot(tr.hand_vel[idx, 0], tr.hand_vel[idx, 1]), np.tile(tr.u, (idx.size, 1))]
+        + [getattr(tr, f)[idx] for f in ("gamma", "act", "l_ce", "f_mtu")])
+    assert X.shape == expect.shape == (idx.size, 2 + 3 * nj + 3 + 5 * nm)
+    np.testing.assert_array_equal(X, expect)
+
+
 def test_scene_shows_the_segments_trunk_and_bar(model):
     """/arm26/scene holds every visible geom of the model (the capsule segments as a cylinder
     and two end spheres, the trunk box, the bar cylinder) and the hand sphere, each attached to

@@ -226,7 +226,7 @@ def _make_report(settings, out: Path, model, reference, args) -> int:
     print(f"report: {out / 'report.md'} ({len(manifest['figures'])} figures, Table S1, "
           f"study.json) in {time.perf_counter() - t0:.0f} s")
     print(f"Fig. 6: mean J_total BO {s6['mean_bo']:.4g} vs random testing "
-          f"{s6['mean_random']:.4g}, t-test p = {s6['p']:.3g} "
+          f"{s6['mean_random']:.4g}, t-test {study.p_text(s6['p'])} "
           f"({'significant' if s6['significant'] else 'not significant'} at {s6['alpha']:g})")
     s7 = manifest["fig7"]
     print(f"Fig. 7: final best J_total {s7['final_mean']:.4g} +- {s7['final_sd']:.3g} over "

@@ -320,9 +320,15 @@ def fig6_statistics(bo: Sequence[np.ndarray], random: Sequence[np.ndarray]) -> d
             "run_medians_random": [float(np.median(x)) for x in random]}
 
 
+def p_text(p: float) -> str:
+    """``p = 0.0123``, or ``p < 1e-300`` where the p-value underflows to 0."""
+    return f"p = {p:.3g}" if p > 0 else "p < 1e-300"
+
+
 def measures_table(results: Mapping[str, RunResult], reference: list | None = None
                    ) -> list[dict]:
-    """Table S1: per cost, the measures of its best point-to-manifold movement (every measure
+    """Table S1: per cost, J_total, J_opt, the miss (distance of the final hand position from
+    the bar [m]) and the measures of its best point-to-manifold movement (every measure
     of :func:`arm26.analysis.measure`) and, with ``reference`` (Measures of recorded
     movements), each one's error against their mean (``<measure>_error``, and ``_z`` in units
     of their sd)."""
@@ -330,8 +336,10 @@ def measures_table(results: Mapping[str, RunResult], reference: list | None = No
 
     rows = []
     for cost, res in _best_of(results, "manifold", ALL_COSTS):
+        pos = res.best_terms.get("position")
         row: dict[str, Any] = {"cost": cost, "J_total": res.best_J,
-                               "J_opt": res.best_terms.get("J_opt")}
+                               "J_opt": res.best_terms.get("J_opt"),
+                               "miss": math.sqrt(pos) if pos is not None else None}
         m = res.best_measures
         for key, _ in TABLE_MEASURES:
             row[key] = getattr(m, key) if m is not None else None
@@ -403,7 +411,7 @@ def make_report(settings: Settings, out: str | Path, results: Mapping[str, RunRe
     verdict = "significant" if stats6["significant"] else "not significant"
     figs["fig6_random_vs_bo.png"] = plots.boxplots(
         {"random": [r.J for r in rnd_runs], "BO": [r.J for r in bo_runs]},
-        title=f"every evaluation, cost je: t-test p = {stats6['p']:.3g} ({verdict} at "
+        title=f"every evaluation, cost je: t-test {p_text(stats6['p'])} ({verdict} at "
               f"{ALPHA:g})")
     curves = np.vstack([results[_run_id("manifold", "je", "bo", s, None)].best_so_far
                         for s in range(settings.repeats)])
@@ -418,7 +426,8 @@ def make_report(settings: Settings, out: str | Path, results: Mapping[str, RunRe
               + (f" vs {reference_name}" if reference_name else ""))
     written = {name: str(plots.save(fig, out / name)) for name, fig in figs.items()}
 
-    columns = [("cost", "cost"), ("J_total", "J_total"), ("J_opt", "J_opt")] + \
+    columns = [("cost", "cost"), ("J_total", "J_total"), ("J_opt", "J_opt"),
+               ("miss", "miss [m]")] + \
         [(k, label) for k, label in TABLE_MEASURES] + [("time_to_peak", "time to peak [1]"),
                                                          ("duration", "duration [s]")]
     if reference:
@@ -464,7 +473,7 @@ def _report_md(settings: Settings, manifest: dict, table_md: str) -> str:
     for name, caption in FIGURES.items():
         lines += [f"![{name}]({name})", "", f"*{caption}*", ""]
         if name.startswith("fig6"):
-            lines += [f"Fig. 6 statistics: {s6['test']}: t = {s6['t']:.4g}, p = {s6['p']:.3g} "
+            lines += [f"Fig. 6 statistics: {s6['test']}: t = {s6['t']:.4g}, {p_text(s6['p'])} "
                       f"({'significant' if s6['significant'] else 'not significant'} at "
                       f"{s6['alpha']:g}); mean J_total BO {s6['mean_bo']:.4g} "
                       f"(n = {s6['n_bo']}), random testing {s6['mean_random']:.4g} "

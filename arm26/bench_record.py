@@ -10,7 +10,7 @@ Two measurements, each in one process, recording on and off alternated:
   ``--run 600`` is the default run of ``python -m arm26.run``.
 * the simulation loop, the worst case (a run whose optimiser and costs took no time): simulates
   N episodes twice, once bare and once writing every episode to a run file, alternating the two
-  passes ``--repeat`` times, and reports the extra CPU time of this process in the recording
+  passes ``--repeat`` times after one untimed pair (first touches of memory), and reports the extra CPU time of this process in the recording
   pass as a fraction of the bare pass (median over the repeats; CPU time is less disturbed by
   other processes on a shared machine), the same in wall time, and the time spent inside
   ``RunWriter.write_episode``;
@@ -247,40 +247,39 @@ def main(argv: list[str] | None = None) -> int:
 
         bare, recorded, writing, cpu_bare, cpu_rec, cpu_writing = [], [], [], [], [], []
         path = scratch / "run.mcap"
-        for r in range(args.repeat):
+        for r in range(-1, args.repeat):         # r = -1: an untimed pair (first touches)
             t0, c0 = time.perf_counter(), time.process_time()
             for u in U:
                 sim(u)
-            bare.append(time.perf_counter() - t0)
-            cpu_bare.append(time.process_time() - c0)
+            t_bare, c_bare = time.perf_counter() - t0, time.process_time() - c0
 
             t_write = c_write = 0.0
             t0, c0 = time.perf_counter(), time.process_time()
-            trajs = []
             with RunWriter(path, config, model, overwrite=True, fsync=not args.no_fsync,
                            muscle_series=args.muscle_series) as w:
                 for k, u in enumerate(U):
                     traj = sim(u)
-                    if r == 0:
-                        trajs.append(traj)
                     t1, c1 = time.perf_counter(), time.thread_time()
                     w.write_episode(k, traj, {"J_total": float(k), "costs": {"dummy": 0.0}})
                     t_write += time.perf_counter() - t1
                     c_write += time.thread_time() - c1
-            recorded.append(time.perf_counter() - t0)
-            cpu_rec.append(time.process_time() - c0)
-            writing.append(t_write)
-            cpu_writing.append(c_write)
-            if r == 0:
-                size = os.path.getsize(path)
-                parts = file_breakdown(path)
-                run = read_run(path)
-                n_samples = [e["n_samples"] for e in run.episodes]
-                t0 = time.perf_counter()
-                for i in range(len(run)):
-                    run.trajectory(i)
-                t_read = (time.perf_counter() - t0) / len(run)
-                blocks = block_sizes(trajs, model)
+            if r >= 0:
+                recorded.append(time.perf_counter() - t0)
+                cpu_rec.append(time.process_time() - c0)
+                bare.append(t_bare)
+                cpu_bare.append(c_bare)
+                writing.append(t_write)
+                cpu_writing.append(c_write)
+        # the file (every pass writes the same one) and the trajectories, untimed
+        size = os.path.getsize(path)
+        parts = file_breakdown(path)
+        run = read_run(path)
+        n_samples = [e["n_samples"] for e in run.episodes]
+        t0 = time.perf_counter()
+        for i in range(len(run)):
+            run.trajectory(i)
+        t_read = (time.perf_counter() - t0) / len(run)
+        blocks = block_sizes([sim(u) for u in U], model)
         runs = _measure_runs(model, args.run, args.run_repeat, args.seed, scratch) \
             if args.run else None
 

@@ -228,3 +228,25 @@ def test_interrupted_study_continues(tmp_path):
     a, b = read_run(path).episodes, read_run(run_path(whole, first)).episodes
     assert len(a) == 62
     assert [(e["u"], e["J_total"]) for e in a] == [(e["u"], e["J_total"]) for e in b]
+
+
+@pytest.mark.slow
+def test_quick_study_bo_beats_random_testing(tmp_path):
+    """--quick (26 runs of 10 + 40 episodes): the paper's Fig. 6 finding already holds, BO's
+    evaluations are significantly better than random testing's; Fig. 7's best-so-far falls."""
+    out = tmp_path / "quick"
+    assert main(["--out", str(out), "--quick", "--jobs", "2", "--quiet"]) == 0
+    manifest = json.loads((out / "study.json").read_text())
+    s6 = manifest["fig6"]
+    assert s6["significant"] and s6["mean_bo"] < 0.5 * s6["mean_random"]
+    curves = [read_run(run_path(out, r)).episodes for r in plan(Settings(**study_quick()))
+              if "fig7" in r.used_by]
+    for eps in curves:
+        J = np.minimum.accumulate([e["J_total"] for e in eps])
+        assert J[-1] < J[9]                       # BO improved on its initial design
+
+
+def study_quick() -> dict:
+    from arm26.paper import QUICK
+
+    return dict(QUICK)

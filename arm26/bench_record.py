@@ -10,10 +10,10 @@ Two measurements, each in one process, recording on and off alternated:
   ``--run 600`` is the default run of ``python -m arm26.run``.
 * the simulation loop, the worst case (a run whose optimiser and costs took no time): simulates
   N episodes twice, once bare and once writing every episode to a run file, alternating the two
-  passes ``--repeat`` times after one untimed pair (first touches of memory), and reports the extra CPU time of this process in the recording
-  pass as a fraction of the bare pass (median over the repeats; CPU time is less disturbed by
-  other processes on a shared machine), the same in wall time, and the time spent inside
-  ``RunWriter.write_episode``;
+  passes ``--repeat`` times after one untimed pair (first touches of memory), and reports
+  the extra CPU time of this process in the recording pass as a fraction of the bare pass
+  (median over the repeats; CPU time is less disturbed by other processes on a shared
+  machine), the same in wall time, and the time spent inside ``RunWriter.write_episode``;
 * bytes per episode, split into the trajectory chunk, the viewing channels and the summary
   (each with its message indexes), per second of movement, and the projected size of a
   600-episode run file; the trajectory message split into the full-rate block (q, qd, qdd,

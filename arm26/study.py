@@ -444,8 +444,10 @@ def make_report(settings: Settings, out: str | Path, results: Mapping[str, RunRe
     stats7 = {"runs": settings.repeats, "final_mean": float(final.mean()),
               "final_sd": float(final.std()), "final_min": float(final.min()),
               "final_max": float(final.max())}
+    names = list(model.muscle_names)
     runs = [{"id": r.id, "file": str(run_path(out, r)), "used_by": list(r.used_by),
              "best_J": results[r.id].best_J, "best_index": results[r.id].best_index,
+             "best_u": dict(zip(names, map(float, results[r.id].best_u), strict=True)),
              "n_episodes": results[r.id].n_episodes} for r in plan(settings)]
     manifest = {"settings": settings.to_dict(), "environment": environment(),
                 "model": {"sha256": model.sha256, "path": None if model.path is None
@@ -489,4 +491,13 @@ def _report_md(settings: Settings, manifest: dict, table_md: str) -> str:
               (f"Errors against the recorded movements of {ref}." if ref else
                "No recorded movements were given (`--human FILE.csv`), so the table has the "
                "measures without their errors."), ""]
+    by_id = {r["id"]: r for r in manifest["runs"]}
+    names = list(next(iter(by_id.values()))["best_u"])
+    rows = [{"run": rid, "J_total": r["best_J"], **r["best_u"]} for rid, r in by_id.items()
+            if rid.endswith("_bo_seed0")]
+    lines += ["## Best stimulation of each cost (BO, seed 0)", "",
+              _markdown_table(rows, [("run", "run"), ("J_total", "J_total")]
+                              + [(n, f"u {n}") for n in names]), "",
+              "Every run's best J_total and u are in `study.json`; every episode in "
+              "`runs/<run>.mcap` (`python -m arm26.replay runs/<run>.mcap`).", ""]
     return "\n".join(lines)

@@ -99,6 +99,10 @@ def test_tiny_study_end_to_end(tiny_study, capsys):
     for name in study.FIGURES:
         assert f"]({name})" in report
     assert "Table S1" in report and "p = " in report
+    assert "| manifold_je_bo_seed0 |" in report.split("## Best stimulation")[1]
+    je = next(r for r in manifest["runs"] if r["id"] == "manifold_je_bo_seed0")
+    rec = read_run(run_path(out, plan(TINY_SETTINGS)[7]))
+    assert list(je["best_u"].values()) == rec.episodes[je["best_index"]]["u"]
 
 
 def test_rerun_is_a_no_op_and_list(tiny_study, capsys):

@@ -70,7 +70,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default=None, help="MJCF file (default: the packaged arm)")
     p.add_argument("--dir", default=None, help="where to write the scratch run files "
                    "(default: a temporary directory; the file system matters for fsync)")
-    p.add_argument("--no-fsync", action="store_true", help="do not fsync after each episode")
+    p.add_argument("--no-fsync", action="store_true",
+                   help="do not sync the file to disk (default: at most once a second)")
     p.add_argument("--muscle-series", choices=("viewing", "exact"), default="viewing",
                    help="RunWriter's muscle_series (default viewing)")
     p.add_argument("--check", action="store_true", help="exit 1 if a target is missed")

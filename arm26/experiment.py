@@ -671,7 +671,9 @@ def run_experiment(
         batch_size: BO points per iteration after the initial design (1: the paper).
         chunk: random-search points per ask / simulate_batch call.
         cost_options: keywords of the cost function (e.g. ``smoothness="jerk"``).
-        fsync: fsync each episode to disk (crash safety; see arm26.recording).
+        fsync: sync the run file to disk in the background, at most once a second (power-loss
+            safety; a killed process loses only the episode in flight either way; see
+            arm26.recording).
 
     Raises:
         ValueError: a bad argument (the message names it), or a resume file whose recorded

@@ -137,5 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     return 2
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # pragma: no cover
+    from ._cli import run as _run_cli
+
+    _run_cli(main)

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import time
 import warnings
@@ -236,6 +235,7 @@ def _make_report(settings, out: Path, model, reference, args) -> int:
     return EXIT_OK
 
 
-if __name__ == "__main__":
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    sys.exit(main())
+if __name__ == "__main__":  # pragma: no cover
+    from ._cli import run as _run_cli
+
+    _run_cli(main)

@@ -702,6 +702,7 @@ def main(argv: list[str] | None = None) -> int:
     return EXIT_FAILED if failed else EXIT_OK
 
 
-if __name__ == "__main__":
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    sys.exit(main())
+if __name__ == "__main__":  # pragma: no cover
+    from ._cli import run as _run_cli
+
+    _run_cli(main)

@@ -460,14 +460,15 @@ def make_report(settings: Settings, out: str | Path, results: Mapping[str, RunRe
 
 
 def _report_md(settings: Settings, manifest: dict, table_md: str) -> str:
-    s6, s7 = manifest["fig6"], manifest["fig7"]
+    s6, s7, env = manifest["fig6"], manifest["fig7"], manifest["environment"]
     budget = f"{settings.n_init} + {settings.iters}"
     lines = [
         "# arm26 study report",
         "",
         f"Made by `python -m arm26.paper` from {len(manifest['runs'])} runs of {budget} "
-        f"episodes each (files in `runs/`); arm26 {manifest['environment'].get('arm26', '?')}, "
-        f"MuJoCo {manifest['environment'].get('mujoco', '?')}, model SHA-256 "
+        f"episodes each (files in `runs/`); arm26 {env.get('arm26_version', '?')} (git "
+        f"{env.get('git_commit', '?')[:10]}), MuJoCo {env.get('mujoco_version', '?')}, "
+        f"Python {env.get('python_version', '?')}, {env.get('created_utc', '')}; model SHA-256 "
         f"{manifest['model']['sha256'][:12]}. Settings: "
         + ", ".join(f"{k} = {v}" for k, v in settings.to_dict().items()) + ".",
         "",

@@ -98,7 +98,7 @@ def test_tiny_study_end_to_end(tiny_study, capsys):
     report = (out / "report.md").read_text()
     for name in study.FIGURES:
         assert f"]({name})" in report
-    assert "Table S1" in report and "p = " in report
+    assert "Table S1" in report and "p = " in report and "?" not in report.split("\n")[2]
     assert "| manifold_je_bo_seed0 |" in report.split("## Best stimulation")[1]
     je = next(r for r in manifest["runs"] if r["id"] == "manifold_je_bo_seed0")
     rec = read_run(run_path(out, plan(TINY_SETTINGS)[7]))

@@ -179,6 +179,7 @@ def run_path(out: str | Path, run: StudyRun) -> Path:
 
 
 def load_study_model(settings: Settings) -> ArmModel:
+    """The arm of the study (``settings.model``, or the packaged one)."""
     from .model import load_model
 
     return load_model(settings.model)

@@ -113,8 +113,7 @@ def _measure_runs(model, iters: int, repeat: int, seed: int, scratch: Path) -> d
 
         def write_episode(self, index, traj, summary):
             s = self._complete_summary(index, traj, summary)
-            self.episodes.append(s)
-            self._t_next_ns += int(round(s["duration"] * 1e9))
+            self._after_episode(s)
             return s
 
     out: dict[str, list[float]] = {"wall_on": [], "cpu_on": [], "wall_off": [], "cpu_off": [],

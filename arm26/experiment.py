@@ -551,14 +551,20 @@ def _restore(config: dict, episodes: list[dict], n_muscles: int) -> _State:
     return st
 
 
-def _check_resume_config(path: Path, recorded: dict, config: dict) -> None:
+def _config_differences(recorded: dict, config: dict) -> list[str]:
+    """The run-defining keys (all but the budget and the model file's path) whose values
+    differ, each as ``"key: recorded X, given Y"``."""
     diff = sorted(k for k in set(recorded) | set(config)
                   if k not in _RESUMABLE_KEYS and k != "model_path"
                   and json.loads(_dumps(recorded.get(k))) != json.loads(_dumps(config.get(k))))
+    return [f"{k}: recorded {recorded.get(k)!r}, given {config.get(k)!r}" for k in diff]
+
+
+def _check_resume_config(path: Path, recorded: dict, config: dict) -> None:
+    diff = _config_differences(recorded, config)
     if diff:
-        details = "; ".join(f"{k}: recorded {recorded.get(k)!r}, given {config.get(k)!r}"
-                            for k in diff)
-        raise ValueError(f"{path}: cannot resume: the run configuration differs ({details})")
+        raise ValueError(f"{path}: cannot resume: the run configuration differs "
+                         f"({'; '.join(diff)})")
 
 
 # ============================================================================ results

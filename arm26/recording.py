@@ -357,10 +357,9 @@ def _rows_ok(X, lim):  # pragma: no cover
 
 @numba.njit(cache=True, error_model="numpy")
 def _state_matrix(X, idx, episode, t, arrays, u) -> None:  # pragma: no cover
-    """X[r] = the numbers of /arm26/state at sample idx[r], in layout order: episode, t, then
-    the (n, k) ``arrays`` q, qd, tau, hand, then the hand speed |hand_vel|, then u, then the
-    muscle arrays (the tuple's last five: hand_vel, gamma, act, l_ce, f_mtu; hand_vel gives
-    the speed only)."""
+    """X[r] = the numbers of /arm26/state at sample idx[r], in layout order. ``arrays`` holds
+    the (n, k) series q, qd, tau, hand, hand_vel, gamma, act, l_ce, f_mtu; the row is episode,
+    t, q, qd, tau, hand, the hand speed |hand_vel|, u, gamma, act, l_ce, f_mtu."""
     for r in range(idx.shape[0]):
         i = idx[r]
         X[r, 0] = episode

@@ -40,7 +40,13 @@ from typing import Any
 
 import numpy as np
 
-from .experiment import RunResult, load_result
+from .experiment import (
+    RANDOM_CHUNK,
+    RunResult,
+    _config_differences,
+    _make_config,
+    load_result,
+)
 from .model import ArmModel
 from .recording import RecordingError, _dumps, read_run
 from .tasks import PointToManifold, PointToPoint, Task
@@ -231,21 +237,15 @@ def run_state(run: StudyRun, settings: Settings, out: str | Path, model: ArmMode
     except (RecordingError, OSError) as exc:
         raise StudyError(f"{path}: not a readable run file ({exc}); move it away to redo the "
                          "run") from None
-    cfg = rec.config
-    want = job(run, settings, out, model)
-    expected = {"cost": run.cost, "optimizer": run.optimizer, "seed": run.seed,
-                "n_init": settings.n_init, "task": want["task"], "duration": run.duration,
-                "sim": want["sim"], "cost_options": want["cost_options"],
-                "model_sha256": model.sha256}
-    if run.optimizer == "bo":
-        expected["optimizer_settings"] = {"seed": run.seed, "beta": settings.beta,
-                                          "n_init": settings.n_init,
-                                          "restarts": settings.restarts, "batch_size": 1}
-    diff = [k for k, v in expected.items() if _plain(cfg.get(k)) != _plain(v)]
+    # the configuration run_experiment would record for this run, compared as a resume does
+    planned = _make_config(model, task_of(run, settings, model), run.cost, run.optimizer,
+                           settings.iters, settings.n_init, settings.beta, settings.restarts,
+                           run.seed, run.duration, 1, RANDOM_CHUNK, _sim(settings),
+                           _cost_options(settings))
+    diff = _config_differences(rec.config, planned)
     if diff:
-        details = "; ".join(f"{k}: file {cfg.get(k)!r}, study {expected[k]!r}" for k in diff)
-        raise StudyError(f"{path} was made with other settings ({details}); use another --out "
-                         "or move the file away")
+        raise StudyError(f"{path} was made with other settings ({'; '.join(diff)}); use "
+                         "another --out or move the file away")
     budget = settings.n_init + settings.iters
     n = len(rec.episodes)
     if n > budget:

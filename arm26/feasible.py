@@ -1,0 +1,306 @@
+"""The stimulations that fulfil a task: the rest hand on the bar (or on the point).
+
+The point-to-manifold task asks that the hand come to rest with x = x* (PAPER.md); under a held
+stimulation u the arm comes to rest at hand_rest(u) (:mod:`arm26.rest`), so the task's feasible
+set is
+
+    bar:    { u in [0, 1]^n : |x_rest(u) - x*| <= tol }          (a band around a 5-D manifold)
+    point:  { u in [0, 1]^n : |hand_rest(u) - target| <= tol }  (a tube around a 4-D manifold)
+
+where the rest posture must be a stable, physical, converged one. :class:`FeasibleSet` gives
+
+* ``constraint(U)``: inequalities g(u) <= 0 with their gradients (for ``optim.Constraints``);
+* ``project(u)``: the nearest-in-practice u' in the box on the manifold (|miss| <= 1e-6 m),
+  by minimum-norm Gauss-Newton steps on the free coordinates (box bounds kept active);
+* ``sample(rng, n)``: feasible points spread over the set: uniform u in the box, projected
+  (docs/model.md measures how uniform that is against exact rejection sampling);
+* ``heights()``: the range of heights z at which the arm can rest on the bar.
+
+Every solution is checked by the continuation map (the basin the movement ends in), so a
+point is only called feasible if the movement from the relaxed start comes to rest there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+from .model import ArmModel
+from .rest import RestPostures, rest_posture, rest_postures
+from .tasks import PointToManifold, PointToPoint
+
+__all__ = ["FeasibleSet", "Projection", "feasible_set", "DEFAULT_TOL"]
+
+#: Default task tolerance [m]: the rest hand within 5 mm of the bar (or the point).
+DEFAULT_TOL = 0.005
+#: A projection meets the target this closely [m].
+PROJECTION_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Result of :meth:`FeasibleSet.project`.
+
+    Attributes:
+        u: the projected stimulation (the input if it failed).
+        success: the rest hand meets the target within ``PROJECTION_TOL`` and is the rest
+            posture the movement from the relaxed start reaches.
+        miss: the remaining signed miss (bar: x_rest - x*; point: the distance) [m].
+        hand: the rest hand (x, z) [m].
+        q: the rest posture [rad].
+        distance: |u' - u|.
+        iterations: Gauss-Newton iterations.
+        message: why it failed ("" on success).
+    """
+
+    u: np.ndarray
+    success: bool
+    miss: float
+    hand: np.ndarray
+    q: np.ndarray
+    distance: float
+    iterations: int
+    message: str = ""
+
+
+class FeasibleSet:
+    """The stimulations whose rest posture fulfils a task within ``tol`` (module docstring).
+
+    Args:
+        model: the arm.
+        task: a :class:`~arm26.tasks.PointToManifold` (the bar) or
+            :class:`~arm26.tasks.PointToPoint`.
+        tol: the tolerance on the rest hand [m] (> 0).
+
+    Raises:
+        ValueError: tol <= 0 or not finite, or an unknown task.
+    """
+
+    def __init__(self, model: ArmModel, task, tol: float = DEFAULT_TOL):
+        tol = float(tol)
+        if not (math.isfinite(tol) and tol > 0.0):
+            raise ValueError(f"tol must be a positive distance [m], got {tol!r}")
+        if isinstance(task, PointToManifold):
+            self.kind = "bar"
+            self.target = np.array([task.bar_x])
+        elif isinstance(task, PointToPoint):
+            self.kind = "point"
+            self.target = np.asarray(task.target, dtype=float)
+        else:
+            raise ValueError(f"no feasible set for task {task!r}")
+        self.model = model
+        self.task = task
+        self.tol = tol
+        self.n = model.n_muscles
+
+    # -- the miss and its gradient -------------------------------------------------------------
+
+    def _miss(self, R: RestPostures) -> tuple[np.ndarray, np.ndarray]:
+        """Signed miss c (m, k) and dc/du (m, k, n); NaN where the rest posture is not ok."""
+        if self.kind == "bar":
+            c = R.hand[:, :1] - self.target
+            dc = R.dhand_du[:, :1, :]
+        else:
+            c = R.hand - self.target
+            dc = R.dhand_du
+        bad = ~R.ok
+        c = c.copy()
+        dc = dc.copy()
+        c[bad] = np.nan
+        dc[bad] = np.nan
+        return c, dc
+
+    def miss(self, U, q_init=None) -> np.ndarray:
+        """The rest hand's miss per stimulation (bar: signed x_rest - x*; point: distance) [m];
+        NaN where no stable rest posture was found."""
+        R = rest_postures(self.model, U, q_init=q_init)
+        c, _ = self._miss(R)
+        return c[:, 0] if self.kind == "bar" else np.linalg.norm(c, axis=1)
+
+    def constraint(self, U, q_init=None) -> tuple[np.ndarray, np.ndarray]:
+        """Inequalities g(u) <= 0 (feasible) and their gradients, for ``optim.Constraints``.
+
+        Bar: g = (c - tol, -c - tol) with c = x_rest - x*. Point: g = (|c|^2 - tol^2) / tol
+        (smooth at c = 0). Returns (g (m, k), dg (m, k, n)); rows whose rest posture is not a
+        stable physical one are NaN (infeasible).
+        """
+        U = np.atleast_2d(np.asarray(U, dtype=float))
+        R = rest_postures(self.model, U, q_init=q_init)
+        return self._constraint_from(R)
+
+    def _constraint_from(self, R: RestPostures) -> tuple[np.ndarray, np.ndarray]:
+        c, dc = self._miss(R)
+        if self.kind == "bar":
+            g = np.concatenate([c - self.tol, -c - self.tol], axis=1)
+            dg = np.concatenate([dc, -dc], axis=1)
+        else:
+            g = ((c * c).sum(axis=1, keepdims=True) - self.tol ** 2) / self.tol
+            dg = (2.0 * np.einsum("mk,mkn->mn", c, dc) / self.tol)[:, None, :]
+        return g, dg
+
+    def feasible(self, U) -> np.ndarray:
+        """Boolean mask: the continuation rest posture of each u fulfils the task."""
+        g, _ = self.constraint(U)
+        return np.all(g <= 0.0, axis=1)
+
+    # -- projection ----------------------------------------------------------------------------
+
+    def project(self, u, *, max_iter: int = 40, max_step: float = 0.25) -> Projection:
+        """Move u to a nearby u' in the box whose rest hand meets the target (within 1e-6 m).
+
+        Minimum-norm Gauss-Newton steps u <- u - A^T (A A^T)^{-1} c on the coordinates not held
+        at a bound (A = dc/du by the implicit function theorem), each step at most
+        ``max_step`` long; the rest posture is tracked by local solves from the previous one,
+        and the result is checked against the continuation map from the relaxed start.
+        """
+        u = np.asarray(u, dtype=float)
+        if u.shape != (self.n,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"u must be {self.n} finite values, got {u!r}")
+        if u.min() < 0.0 or u.max() > 1.0:
+            raise ValueError(f"u must lie in [0, 1], got values in [{u.min():g}, {u.max():g}]")
+        x = u.copy()
+        r = rest_posture(self.model, x)
+        message = ""
+        it = 0
+        for it in range(max_iter + 1):  # noqa: B007 - `it` is reported
+            if not r.ok:
+                message = "no stable rest posture on the way"
+                break
+            c, A = self._miss_one(r)
+            if np.all(np.abs(c) <= 0.5 * PROJECTION_TOL):
+                break
+            if it == max_iter:
+                message = f"no convergence in {max_iter} iterations (miss {np.abs(c).max():.3g} m)"
+                break
+            step = _min_norm_step(A, c, x)
+            if step is None:
+                message = "the target is out of reach from here (every coordinate at a bound)"
+                break
+            norm = np.linalg.norm(step)
+            if norm > max_step:
+                step *= max_step / norm
+            x = np.clip(x + step, 0.0, 1.0)
+            r = rest_posture(self.model, x, q_init=r.q)
+        c, _ = self._miss_one(r) if r.ok else (np.array([np.nan]), None)
+        success = not message and bool(np.all(np.abs(c) <= PROJECTION_TOL))
+        if success:  # the movement from the relaxed start must end in this rest posture
+            check = rest_posture(self.model, x)
+            if not (check.ok and np.allclose(check.q, r.q, atol=1e-7)):
+                success = False
+                message = ("the projected stimulation's movement ends in another rest posture "
+                           f"(hand {np.round(check.hand, 4)} m)")
+        miss = float(c[0]) if self.kind == "bar" else float(np.linalg.norm(c))
+        return Projection(u=x if success else u.copy(), success=success, miss=miss,
+                          hand=r.hand.copy(), q=r.q.copy(), distance=float(np.linalg.norm(x - u)),
+                          iterations=it, message=message)
+
+    def _miss_one(self, r) -> tuple[np.ndarray, np.ndarray]:
+        if self.kind == "bar":
+            return r.hand[:1] - self.target, r.dhand_du[:1]
+        return r.hand - self.target, r.dhand_du
+
+    # -- sampling ------------------------------------------------------------------------------
+
+    def sample(self, rng: np.random.Generator, n: int, *, max_tries: int | None = None
+               ) -> np.ndarray:
+        """n feasible stimulations: uniform draws in the box, each projected onto the manifold
+        (rows that cannot be projected are redrawn; at most ``max_tries`` draws, default
+        20 n). Returns fewer rows only if the draws run out. Deterministic given rng."""
+        n = int(n)
+        tries = 20 * n if max_tries is None else int(max_tries)
+        out = []
+        for _ in range(tries):
+            if len(out) >= n:
+                break
+            p = self.project(rng.uniform(0.0, 1.0, self.n))
+            if p.success:
+                out.append(p.u)
+        return np.array(out).reshape(-1, self.n)
+
+    # -- the reachable heights on the bar --------------------------------------------------------
+
+    def heights(self, rng: np.random.Generator | None = None, starts: int = 8
+                ) -> tuple[float, float, np.ndarray, np.ndarray]:
+        """Lowest and highest rest height z on the bar for u in the box (bar task only).
+
+        Maximises and minimises z_rest(u) subject to x_rest(u) = x* (SLSQP with the implicit-
+        function gradients) from ``starts`` projected random stimulations each way, and checks
+        each optimum with the continuation map. Returns (z_min, z_max, u_min, u_max).
+        """
+        if self.kind != "bar":
+            raise ValueError("heights() is defined for the bar task only")
+        rng = np.random.default_rng(0) if rng is None else rng
+        seeds = self.sample(rng, starts)
+        if not len(seeds):
+            raise ValueError(f"no stimulation brings the hand to rest on the bar at "
+                             f"x = {self.target[0]:.4f} m")
+        best = {}
+        for sign in (1.0, -1.0):  # +1: lowest z, -1: highest z
+            found = []
+            for u0 in seeds:
+                u_opt = self._extreme_height(u0, sign)
+                p = self.project(u_opt)
+                if p.success:
+                    found.append((sign * p.hand[1], p.u, p.hand[1]))
+            found.sort(key=lambda t: t[0])
+            best[sign] = found[0]
+        return best[1.0][2], best[-1.0][2], best[1.0][1], best[-1.0][1]
+
+    def _extreme_height(self, u0: np.ndarray, sign: float) -> np.ndarray:
+        cache: dict[bytes, object] = {}
+        state = {"q": rest_posture(self.model, u0).q}
+
+        def rest(u):
+            key = u.tobytes()
+            if key not in cache:
+                r = rest_posture(self.model, np.clip(u, 0.0, 1.0), q_init=state["q"])
+                if r.ok:
+                    state["q"] = r.q
+                cache[key] = r
+            return cache[key]
+
+        def fun(u):
+            r = rest(u)
+            return sign * r.hand[1] if r.ok else 1.0
+
+        def jac(u):
+            r = rest(u)
+            return sign * r.dhand_du[1] if r.ok else np.zeros(self.n)
+
+        def con(u):
+            r = rest(u)
+            return r.hand[0] - self.target[0] if r.ok else 1.0
+
+        def con_jac(u):
+            r = rest(u)
+            return r.dhand_du[0] if r.ok else np.zeros(self.n)
+
+        res = minimize(fun, u0, jac=jac, method="SLSQP", bounds=[(0.0, 1.0)] * self.n,
+                       constraints=[{"type": "eq", "fun": con, "jac": con_jac}],
+                       options={"maxiter": 100, "ftol": 1e-10})
+        return np.clip(res.x, 0.0, 1.0)
+
+
+def _min_norm_step(A: np.ndarray, c: np.ndarray, x: np.ndarray) -> np.ndarray | None:
+    """Minimum-norm step with A step = -c on the coordinates not pushed against a bound."""
+    free = np.ones(x.shape[0], dtype=bool)
+    for _ in range(x.shape[0]):
+        Af = A[:, free]
+        if Af.shape[1] < A.shape[0]:
+            return None
+        step_f = -Af.T @ np.linalg.lstsq(Af @ Af.T, c, rcond=None)[0]
+        step = np.zeros_like(x)
+        step[free] = step_f
+        blocked = free & (((x <= 0.0) & (step < 0.0)) | ((x >= 1.0) & (step > 0.0)))
+        if not blocked.any():
+            return step
+        free &= ~blocked
+    return None
+
+
+def feasible_set(model: ArmModel, task, tol: float = DEFAULT_TOL) -> FeasibleSet:
+    """The :class:`FeasibleSet` of ``task`` for ``model`` within ``tol`` metres."""
+    return FeasibleSet(model, task, tol)

@@ -1,0 +1,925 @@
+"""Where a static stimulation leaves the arm: the rest posture map u -> q_rest(u).
+
+Under a held stimulation u every muscle ends in its static state (spec 1.5: steady calcium
+gamma = u, Hatze activity a(u, lambda), v_CE = 0, F_MTU = F_SEE(l_MTU - l_CE)), so at rest the
+joint statics are
+
+    R(q, u) = -J(q)^T F(l(q), u) - G(q) + tau_passive(q) + tau_limit(q) = 0,
+
+with J = dl/dq the tendon Jacobian, G the gravity torques (MuJoCo's bias force at zero velocity),
+tau_passive MuJoCo's spring forces and tau_limit the soft joint-limit torque MuJoCo's constraint
+solver applies at rest (zero velocity and acceleration): for a limit row with distance r below its
+margin, f = -k imp(r)^2 r / ((1 - imp(r)) w) where k, imp come from the joint's solref / solimp
+(and the refsafe rule on the time step) and w is MuJoCo's diagonal approximation dof_invweight0
+(tested against ``mj_inverse``). Since R = -dV/dq for a potential V (muscle statics, gravity and
+limits are all position-dependent), rest postures are the critical points of V and the stable
+ones its minima: the static stiffness K = -dR/dq is symmetric, and positive definite exactly at a
+stable rest posture.
+
+Which rest posture (docs/model.md, "Rest posture"): a static u may have several. The map follows
+the stable rest posture continuously along u(s) = u0 + s (u - u0), s: 0 -> 1, from the relaxed
+start (q_start, u0), where s = 0 is the start posture itself. Each continuation step is solved by
+a modified Newton method (K + mu I positive definite, step length bounded), i.e. it moves downhill
+on V; where the followed minimum disappears (a fold: the arm would snap), the same method falls
+into the next minimum downhill and the result is flagged ``fold``. The simulated movement is not
+quasi-static, so this is a model of which basin it ends in; the validation against simulated
+episodes is in docs/model.md and tests/test_rest.py.
+
+Derivatives by the implicit function theorem: dq/du = K^{-1} dR/du with dR/du = -J^T diag(dF/du),
+d hand/du = J_hand dq/du. The muscle part of K is analytic (implicit differentiation of the static
+CE equation); the geometric part (the change of J^T F, G and springs with q at fixed forces) is a
+forward finite difference of MuJoCo's own tendon geometry.
+
+Everything runs in compiled code; MuJoCo's position stages are called through its C API
+(mj_kinematics, mj_comPos, mj_tendon, mj_rne, mj_passive, mj_jacSite), as the simulator does.
+"""
+
+from __future__ import annotations
+
+import copy
+import ctypes
+import functools
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numba
+import numpy as np
+
+from . import _mjc
+from .equilibrium import relaxed_start
+from .model import ArmModel
+from .muscle import (
+    C_ETA,
+    DF_SEE0,
+    DW_ASC,
+    DW_DES,
+    F_MAX,
+    HATZE_LAMBDA_MAX,
+    K_ACT,
+    K_PEE,
+    K_SEEL,
+    K_SEENL,
+    L_CEOPT,
+    L_PEE0_ABS,
+    L_SEE0,
+    L_SEENLL,
+    NU_ACT,
+    NU_ASC,
+    NU_DES,
+    NU_PEE,
+    NU_SEE,
+    Q0,
+    _static_l_ce,
+)
+
+__all__ = ["RestPosture", "RestPostures", "rest_posture", "rest_postures", "rest_alternatives",
+           "limit_torque", "RestOptions"]
+
+_njit = numba.njit(cache=True, error_model="numpy")
+
+# solver status codes
+_CONVERGED, _NOT_CONVERGED, _NONPHYSICAL = 0, 1, 2
+# limit table columns per joint
+(_LM_ON, _LM_LO, _LM_HI, _LM_MARGIN, _LM_K, _LM_DMIN, _LM_DMAX, _LM_WIDTH, _LM_MID, _LM_POW,
+ _LM_W) = range(11)
+_MINIMP, _MAXIMP = 0.0001, 0.9999  # MuJoCo's clamp of solimp's dmin / dmax
+
+
+@dataclass(frozen=True)
+class RestOptions:
+    """Numerical settings of the rest-posture solve (defaults are what the tests validate).
+
+    Attributes:
+        tol: convergence on the joint torque residual [N m].
+        fd_step: step of the forward differences of the geometry [rad].
+        max_step: largest joint change of one Newton iteration [rad] (keeps each iteration
+            inside the basin it descends into).
+        ds: continuation step in s along u(s) = u0 + s (u - u0) (also bounded so that no
+            muscle's stimulation changes by more than ``du`` in one step).
+        du: largest stimulation change of one continuation step.
+        max_iter: Newton iterations per continuation step.
+        fold_jump: a continuation step whose solution moves further than this from its
+            predictor even at the smallest step marks a fold [rad].
+    """
+
+    tol: float = 1e-8
+    fd_step: float = 1e-6
+    max_step: float = 0.25
+    ds: float = 0.25
+    du: float = 0.1
+    max_iter: int = 60
+    fold_jump: float = 0.05
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiled kernels: muscle statics with derivatives
+# ---------------------------------------------------------------------------------------------
+
+
+@_njit
+def _pw(x, e):
+    if e == 2.5:
+        return x * x * math.sqrt(x)
+    if e == 1.5:
+        return x * math.sqrt(x)
+    if e == 3.0:
+        return x * x * x
+    if e == 2.0:
+        return x * x
+    return x ** e
+
+
+@_njit
+def _f_isom_d(lam, p):
+    """(E1) F_isom(lambda) and its derivative in lambda."""
+    if lam >= 1.0:
+        w, nu = p[DW_DES], p[NU_DES]
+    else:
+        w, nu = p[DW_ASC], p[NU_ASC]
+    x = (lam - 1.0) / w
+    ax = abs(x)
+    f = math.exp(-_pw(ax, nu))
+    if ax == 0.0:
+        return f, 0.0
+    return f, -f * nu * _pw(ax, nu) / ax * math.copysign(1.0, x) / w
+
+
+@_njit
+def _f_pee_d(l_ce, p):
+    """(E2) F_PEE(l_CE) and its derivative."""
+    x = l_ce - p[L_PEE0_ABS]
+    if x <= 0.0:
+        return 0.0, 0.0
+    f = p[K_PEE] * _pw(x, p[NU_PEE])
+    return f, p[NU_PEE] * f / x
+
+
+@_njit
+def _f_see_d(l_see, p):
+    """(E3) F_SEE(l_SEE) and its derivative."""
+    if l_see <= p[L_SEE0]:
+        return 0.0, 0.0
+    if l_see < p[L_SEENLL]:
+        x = l_see - p[L_SEE0]
+        f = p[K_SEENL] * _pw(x, p[NU_SEE])
+        return f, p[NU_SEE] * f / x
+    return p[DF_SEE0] + p[K_SEEL] * (l_see - p[L_SEENLL]), p[K_SEEL]
+
+
+@_njit
+def _hatze_d(gamma, lam, p):
+    """(spec 2.1) Hatze a(gamma, lambda) and its partial derivatives (d/dgamma, d/dlambda)."""
+    clamped = lam > HATZE_LAMBDA_MAX
+    lam = min(lam, HATZE_LAMBDA_MAX)
+    k = p[K_ACT]
+    rho = p[C_ETA] * (k - 1.0) * lam / (k - lam)
+    drho = 0.0 if clamped else p[C_ETA] * (k - 1.0) * k / ((k - lam) * (k - lam))
+    g = max(gamma, 0.0)
+    nu = p[NU_ACT]
+    y = _pw(rho * g, nu)
+    a = (p[Q0] + y) / (1.0 + y)
+    da_dy = (1.0 - p[Q0]) / ((1.0 + y) * (1.0 + y))
+    dy_dg = 0.0 if g == 0.0 else nu * y / g
+    dy_drho = 0.0 if rho == 0.0 else nu * y / rho
+    return a, da_dy * dy_dg, da_dy * dy_drho * drho
+
+
+@_njit
+def _static_h(l_ce, l_mtu, u, p):
+    """Static CE equation h = F_SEE - F_CE - F_PEE (spec 1.5) with dh/dl_CE, dh/dl_MTU, dh/du
+    and F_SEE, dF_SEE/dl_SEE."""
+    lo = p[L_CEOPT]
+    lam = l_ce / lo
+    fi, dfi = _f_isom_d(lam, p)
+    fp, dfp = _f_pee_d(l_ce, p)
+    fs, dfs = _f_see_d(l_mtu - l_ce, p)
+    a, da_g, da_l = _hatze_d(u, lam, p)
+    fm = p[F_MAX]
+    h = fs - fm * a * fi - fp
+    h_l = -dfs - fm * (da_l * fi + a * dfi) / lo - dfp
+    return h, h_l, dfs, -fm * da_g * fi, fs
+
+
+@_njit
+def _muscle_static(l_mtu, u, p, guess):
+    """Static CE length by safeguarded Newton on [0, l_MTU] from ``guess`` (Brent of
+    muscle.py without one) -> (l_CE, F, dF/dl_MTU, dF/du)."""
+    if not (guess > 0.0 and guess < l_mtu):
+        x = _static_l_ce(l_mtu, u, -1.0, p)
+    else:
+        a, b = 0.0, l_mtu  # h(a) > 0 > h(b)
+        x = guess
+        ok = False
+        for _ in range(60):
+            h, h_l, _, _, _ = _static_h(x, l_mtu, u, p)
+            if h > 0.0:
+                a = x
+            else:
+                b = x
+            if h_l < 0.0:
+                xn = x - h / h_l
+            else:
+                xn = -1.0
+            if not (a < xn < b):
+                xn = 0.5 * (a + b)
+            if abs(xn - x) <= 1e-15 + 1e-13 * x:
+                x = xn
+                ok = True
+                break
+            x = xn
+        if not ok:
+            x = _static_l_ce(l_mtu, u, -1.0, p)
+    h, h_l, h_m, h_u, fs = _static_h(x, l_mtu, u, p)
+    # implicit differentiation: dl_CE = -(h_m dl_MTU + h_u du) / h_l; F = F_SEE(l_MTU - l_CE)
+    dfs = h_m  # dF_SEE/dl_SEE (= dh/dl_MTU)
+    if h_l == 0.0:
+        return x, fs, 0.0, 0.0
+    dl_m = -h_m / h_l
+    dl_u = -h_u / h_l
+    return x, fs, dfs * (1.0 - dl_m), -dfs * dl_u
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiled kernels: joint statics
+# ---------------------------------------------------------------------------------------------
+
+
+@_njit
+def _impedance(r, L):
+    """MuJoCo's solimp impedance of a constraint at distance r past its margin."""
+    dmin = min(max(L[_LM_DMIN], _MINIMP), _MAXIMP)
+    dmax = min(max(L[_LM_DMAX], _MINIMP), _MAXIMP)
+    width, mid, power = L[_LM_WIDTH], L[_LM_MID], L[_LM_POW]
+    x = abs(r) / width if width > 1e-15 else 1.0
+    if x >= 1.0:
+        return dmax
+    if power == 1.0:
+        y = x
+    elif x <= mid:
+        y = x ** power / mid ** (power - 1.0)
+    else:
+        y = 1.0 - (1.0 - x) ** power / (1.0 - mid) ** (power - 1.0)
+    return dmin + y * (dmax - dmin)
+
+
+@_njit
+def _limit_one(r, L):
+    """Force (>= 0) of one limit row at distance r - margin < 0, at zero velocity/accel."""
+    imp = _impedance(r, L)
+    return -L[_LM_K] * imp * imp * r / ((1.0 - imp) * L[_LM_W])
+
+
+@_njit
+def _limit_torque(q, LM, tau, engaged):
+    """Joint-limit torque at rest per joint; engaged[j] = -1 lower, +1 upper, 0 free."""
+    for j in range(q.shape[0]):
+        tau[j] = 0.0
+        engaged[j] = 0
+        L = LM[j]
+        if L[_LM_ON] == 0.0:
+            continue
+        r = q[j] - L[_LM_LO] - L[_LM_MARGIN]
+        if r < 0.0:
+            tau[j] += _limit_one(r, L)
+            engaged[j] = -1
+        r = L[_LM_HI] - q[j] - L[_LM_MARGIN]
+        if r < 0.0:
+            tau[j] -= _limit_one(r, L)
+            engaged[j] = 1
+
+
+@_njit
+def _limit_stiffness(q, LM, h, out):
+    """-d tau_limit / dq (diagonal) by central differences of the scalar limit law."""
+    tp = np.zeros(q.shape[0])
+    tm = np.zeros(q.shape[0])
+    eng = np.zeros(q.shape[0], dtype=np.int64)
+    qq = q.copy()
+    for j in range(q.shape[0]):
+        qq[j] = q[j] + h
+        _limit_torque(qq, LM, tp, eng)
+        qq[j] = q[j] - h
+        _limit_torque(qq, LM, tm, eng)
+        qq[j] = q[j]
+        out[j] = -(tp[j] - tm[j]) / (2.0 * h)
+
+
+@_njit
+def _geometry(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, q, qpos, ten_len, ten_j, jidx,
+              tid, bias, passive, site_xpos, hand_id, jacp, jacr, l, J, T0, hand, jhand, want):
+    """MuJoCo's position stages at rest at q: muscle tendon lengths l and Jacobian J = dl/dq
+    (n, 2), T0 = -G + tau_passive, the hand (x, z) and, if want, its Jacobian (2, 2)."""
+    for i in range(2):
+        qpos[i] = q[i]
+    f_kin(mp, dp)
+    f_com(mp, dp)
+    f_ten(mp, dp)
+    f_rne(mp, dp, 0, bias.ctypes.data)
+    f_pas(mp, dp)
+    nt = ten_len.shape[0]
+    for j in range(tid.shape[0]):
+        t = tid[j]
+        l[j] = ten_len[t]
+        J[j, 0] = 0.0
+        J[j, 1] = 0.0
+        adr = jidx[t]
+        for c in range(jidx[nt + t]):
+            J[j, jidx[2 * nt + adr + c]] = ten_j[adr + c]
+    for i in range(2):
+        T0[i] = -bias[i] + passive[i]
+    hand[0] = site_xpos[hand_id, 0]
+    hand[1] = site_xpos[hand_id, 2]
+    if want:
+        f_jac(mp, dp, jacp.ctypes.data, jacr.ctypes.data, hand_id)
+        for i in range(2):
+            jhand[0, i] = jacp[0, i]
+            jhand[1, i] = jacp[2, i]
+
+
+@_njit
+def _fixed_force_torque(J, T0, F):
+    """-J^T F + T0 (muscle torque at fixed forces plus gravity and springs)."""
+    out = np.empty(2)
+    for i in range(2):
+        acc = T0[i]
+        for j in range(F.shape[0]):
+            acc -= J[j, i] * F[j]
+        out[i] = acc
+    return out
+
+
+@_njit
+def _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jhand, R, want_jac):
+    """Residual R(q, u) at q; updates the muscle states (lce warm start) in place.
+    Returns status: 0 ok, 2 non-physical (a CE length outside (0, l_MTU) or lambda > 2.5)."""
+    (mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid, bias,
+     passive, site_xpos, hand_id, jacp, jacr) = G
+    _geometry(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, q, qpos, ten_len, ten_j, jidx,
+              tid, bias, passive, site_xpos, hand_id, jacp, jacr, l, J, T0, hand, jhand,
+              want_jac)
+    status = 0
+    for j in range(P.shape[0]):
+        p = P[j]
+        x, f, d_l, d_u = _muscle_static(l[j], u[j], p, lce[j])
+        lce[j], F[j], dFdl[j], dFdu[j] = x, f, d_l, d_u
+        if not (math.isfinite(x) and 0.0 < x < l[j] and x / p[L_CEOPT] <= HATZE_LAMBDA_MAX):
+            status = _NONPHYSICAL
+    tl = np.zeros(2)
+    eng = np.zeros(2, dtype=np.int64)
+    _limit_torque(q, LM, tl, eng)
+    r = _fixed_force_torque(J, T0, F)
+    for i in range(2):
+        R[i] = r[i] + tl[i]
+    return status
+
+
+@_njit
+def _geometric_stiffness(G, P, q, F, T, h, Kg):
+    """Kg = -d(-J^T F + T0)/dq at fixed muscle forces F (tendon geometry, gravity, springs) by
+    forward differences from T = -J^T F + T0 at q; MuJoCo's geometry has no solver noise, so
+    h = 1e-6 rad leaves a relative error of about 1e-6."""
+    (mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid, bias,
+     passive, site_xpos, hand_id, jacp, jacr) = G
+    n = P.shape[0]
+    l2 = np.empty(n)
+    J2 = np.empty((n, 2))
+    T2 = np.empty(2)
+    hd = np.empty(2)
+    jh = np.empty((2, 2))
+    qq = q.copy()
+    for k in range(2):
+        qq[k] = q[k] + h
+        _geometry(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qq, qpos, ten_len, ten_j,
+                  jidx, tid, bias, passive, site_xpos, hand_id, jacp, jacr, l2, J2, T2, hd, jh,
+                  False)
+        tp = _fixed_force_torque(J2, T2, F)
+        qq[k] = q[k]
+        for i in range(2):
+            Kg[i, k] = -(tp[i] - T[i]) / h
+
+
+@_njit
+def _assemble(Kg, J, dFdl, LM, q, K):
+    """K = -dR/dq = Kg + J^T diag(dF/dl) J (analytic muscle stiffness) + limit stiffness,
+    symmetrised (a gradient field has a symmetric Jacobian; this drops the FD asymmetry)."""
+    n = J.shape[0]
+    for a in range(2):
+        for b in range(2):
+            acc = Kg[a, b]
+            for j in range(n):
+                acc += J[j, a] * dFdl[j] * J[j, b]
+            K[a, b] = acc
+    kl = np.zeros(2)
+    _limit_stiffness(q, LM, 1e-7, kl)
+    for i in range(2):
+        K[i, i] += kl[i]
+    s = 0.5 * (K[0, 1] + K[1, 0])
+    K[0, 1] = s
+    K[1, 0] = s
+
+
+@_njit
+def _eig2(K):
+    """Eigenvalues (ascending) of a symmetric 2x2 matrix."""
+    m = 0.5 * (K[0, 0] + K[1, 1])
+    d = math.sqrt(0.25 * (K[0, 0] - K[1, 1]) ** 2 + K[0, 1] * K[0, 1])
+    return m - d, m + d
+
+
+@_njit
+def _descent_step(K, R, max_step):
+    """dq = (K + mu I)^{-1} R with mu making K + mu I positive definite (a descent step on V,
+    R = -dV/dq), scaled to at most max_step."""
+    e0, e1 = _eig2(K)
+    scale = max(abs(e0), abs(e1), 1e-12)
+    mu = 0.0 if e0 > 1e-8 * scale else -e0 + 1e-3 * scale
+    a, b, c = K[0, 0] + mu, K[0, 1], K[1, 1] + mu
+    det = a * c - b * b
+    dq0 = (c * R[0] - b * R[1]) / det
+    dq1 = (a * R[1] - b * R[0]) / det
+    norm = math.hypot(dq0, dq1)
+    if norm > max_step:
+        dq0 *= max_step / norm
+        dq1 *= max_step / norm
+    return dq0, dq1
+
+
+@_njit
+def _new_work(n):
+    """Work arrays of one solve: F, dF/dl, dF/du, l (n), J (n, 2), T (2) = -J^T F + T0, T0,
+    hand, R (2), hand Jacobian (2, 2), Kg, K (2, 2)."""
+    return (np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, 2)), np.zeros(2),
+            np.zeros(2), np.zeros(2), np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2)),
+            np.zeros((2, 2)))
+
+
+@_njit
+def _eval_at(G, P, LM, u, q, lce, W):
+    """Evaluate everything at q into W; returns the _evaluate status."""
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
+    st = _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jh, R, True)
+    t = _fixed_force_torque(J, T0, F)
+    T[0], T[1] = t[0], t[1]
+    return st
+
+
+@_njit
+def _solve(G, P, LM, u, q, lce, have_kg, opts, W):
+    """Modified Newton from q (in place) for R(q, u) = 0 -> (status, iterations).
+
+    The geometric stiffness Kg is kept from the start (or from W when have_kg) and refreshed
+    only after the posture moved by more than 0.05 rad, or every iteration once convergence
+    is slow; the muscle part of K is exact at every iteration. On return W holds the state at
+    q (and its Kg, K when converged)."""
+    tol, h, max_step, max_iter = opts[0], opts[1], opts[2], int(opts[3])
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
+    moved = 0.0
+    for it in range(max_iter):
+        st = _eval_at(G, P, LM, u, q, lce, W)
+        if st != 0:
+            return _NONPHYSICAL, it
+        if not have_kg or moved > 0.05 or it >= 8:
+            _geometric_stiffness(G, P, q, F, T, h, Kg)
+            have_kg = True
+            moved = 0.0
+        _assemble(Kg, J, dFdl, LM, q, K)
+        if abs(R[0]) < tol and abs(R[1]) < tol:
+            return _CONVERGED, it
+        dq0, dq1 = _descent_step(K, R, max_step)
+        q[0] += dq0
+        q[1] += dq1
+        moved += math.hypot(dq0, dq1)
+    return _NOT_CONVERGED, max_iter
+
+
+@_njit
+def _continuation(G, P, LM, u0, u, q, lce, opts, cont, W):
+    """Follow the rest posture along u(s) = u0 + s (u - u0) from (q, lce) at s = 0 (in place).
+
+    Returns (status, steps, folds). Each step is predicted along the tangent
+    dq/ds = K^{-1} dR/ds and refined by _solve; a solution further than ``fold_jump`` from its
+    prediction is retried with half the step, and at the smallest step accepted as a fold
+    (the followed minimum ended there)."""
+    n = P.shape[0]
+    ds_max, du_max, fold_jump = cont[0], cont[1], cont[2]
+    span = 0.0
+    for j in range(n):
+        span = max(span, abs(u[j] - u0[j]))
+    ds_max = min(ds_max, du_max / span) if span > 0.0 else 1.0
+    ds_min = ds_max / 64.0
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
+    us = u0.copy()
+    st, its = _solve(G, P, LM, us, q, lce, False, opts, W)
+    if st != _CONVERGED:
+        return st, 0, 0
+    s = 0.0
+    ds = ds_max
+    folds = 0
+    steps = 0
+    q_try = np.empty(2)
+    l_try = np.empty(n)
+    Kg0 = Kg.copy()
+    K0 = K.copy()
+    dFdu0 = dFdu.copy()
+    J0 = J.copy()
+    while s < 1.0:
+        s1 = min(1.0, s + ds)
+        # predictor along the tangent at s: K dq/ds = dR/ds = -J^T diag(dF/du) (u - u0)
+        r0 = 0.0
+        r1 = 0.0
+        for j in range(n):
+            g = dFdu0[j] * (u[j] - u0[j])
+            r0 -= J0[j, 0] * g
+            r1 -= J0[j, 1] * g
+        e0, _e1 = _eig2(K0)
+        det = K0[0, 0] * K0[1, 1] - K0[0, 1] * K0[1, 0]
+        p0 = p1 = 0.0
+        if e0 > 0.0 and det != 0.0:
+            p0 = (K0[1, 1] * r0 - K0[0, 1] * r1) / det * (s1 - s)
+            p1 = (K0[0, 0] * r1 - K0[1, 0] * r0) / det * (s1 - s)
+            norm = math.hypot(p0, p1)
+            if norm > opts[2]:
+                p0 *= opts[2] / norm
+                p1 *= opts[2] / norm
+        q_try[0] = q[0] + p0
+        q_try[1] = q[1] + p1
+        for j in range(n):
+            l_try[j] = lce[j]
+            us[j] = u0[j] + s1 * (u[j] - u0[j])
+        for a in range(2):
+            for b in range(2):
+                Kg[a, b] = Kg0[a, b]
+        st, its = _solve(G, P, LM, us, q_try, l_try, True, opts, W)
+        jump = math.hypot(q_try[0] - q[0] - p0, q_try[1] - q[1] - p1)
+        if (st != _CONVERGED or jump > fold_jump) and ds > ds_min:
+            ds = 0.5 * ds
+            continue
+        if st != _CONVERGED:
+            return st, steps, folds
+        if jump > fold_jump:
+            folds += 1
+        q[0], q[1] = q_try[0], q_try[1]
+        for j in range(n):
+            lce[j] = l_try[j]
+        s = s1
+        steps += 1
+        ds = min(ds_max, 2.0 * ds)
+        if s < 1.0:  # the tangent at the new point needs its stiffness there
+            _geometric_stiffness(G, P, q, F, T, opts[1], Kg)
+            _assemble(Kg, J, dFdl, LM, q, K)
+            Kg0[:, :] = Kg
+            K0[:, :] = K
+            dFdu0[:] = dFdu
+            J0[:, :] = J
+    return _CONVERGED, steps, folds
+
+
+@_njit
+def _finish(G, P, LM, u, q, lce, opts, W, out_f, out_R, out_hand, out_K, out_dq, out_dh,
+            out_eng):
+    """At a solution q: forces, residual, hand, stiffness and the IFT derivatives."""
+    n = P.shape[0]
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
+    st = _eval_at(G, P, LM, u, q, lce, W)
+    _geometric_stiffness(G, P, q, F, T, opts[1], Kg)
+    _assemble(Kg, J, dFdl, LM, q, out_K)
+    tl = np.zeros(2)
+    _limit_torque(q, LM, tl, out_eng)
+    for j in range(n):
+        out_f[j] = F[j]
+    for i in range(2):
+        out_R[i] = R[i]
+        out_hand[i] = hand[i]
+    a, b, c = out_K[0, 0], out_K[0, 1], out_K[1, 1]
+    det = a * c - b * b
+    for j in range(n):
+        # dR/du_j = -J_j^T dF_j/du_j ;  dq/du = K^{-1} dR/du
+        r0 = -J[j, 0] * dFdu[j]
+        r1 = -J[j, 1] * dFdu[j]
+        if det != 0.0:
+            d0 = (c * r0 - b * r1) / det
+            d1 = (a * r1 - b * r0) / det
+        else:
+            d0 = d1 = math.nan
+        out_dq[0, j] = d0
+        out_dq[1, j] = d1
+        out_dh[0, j] = jh[0, 0] * d0 + jh[0, 1] * d1
+        out_dh[1, j] = jh[1, 0] * d0 + jh[1, 1] * d1
+    return st
+
+
+@_njit
+def _batch(G, P, LM, U, u0, q_start, lce_start, Q_init, use_init, opts, cont, Q, LCE, FM,
+           RES, HAND, KS, DQ, DH, ENG, STATUS, FOLDS, ITER):
+    """Rest postures of every row of U (see rest_postures)."""
+    n = P.shape[0]
+    W = _new_work(n)
+    for i in range(U.shape[0]):
+        u = U[i]
+        if use_init:
+            for k in range(2):
+                Q[i, k] = Q_init[i, k]
+            for j in range(n):
+                LCE[i, j] = -1.0
+            st, its = _solve(G, P, LM, u, Q[i], LCE[i], False, opts, W)
+            folds = 0
+        else:
+            for k in range(2):
+                Q[i, k] = q_start[k]
+            for j in range(n):
+                LCE[i, j] = lce_start[j]
+            st, its, folds = _continuation(G, P, LM, u0, u, Q[i], LCE[i], opts, cont, W)
+        s2 = _finish(G, P, LM, u, Q[i], LCE[i], opts, W, FM[i], RES[i], HAND[i], KS[i], DQ[i],
+                     DH[i], ENG[i])
+        STATUS[i] = st if st != 0 else s2
+        FOLDS[i] = folds
+        ITER[i] = its
+
+
+# ---------------------------------------------------------------------------------------------
+# Python side
+# ---------------------------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=1)
+def _extra_functions() -> tuple:
+    lib = _mjc._library()
+
+    def fn(name, extra=()):
+        f = getattr(lib, name)
+        f.argtypes = [ctypes.c_void_p, ctypes.c_void_p] + list(extra)
+        f.restype = None
+        return f
+
+    return (fn("mj_kinematics"), fn("mj_comPos"), fn("mj_tendon"),
+            fn("mj_rne", [ctypes.c_int, ctypes.c_void_p]), fn("mj_passive"),
+            fn("mj_jacSite", [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]))
+
+
+def limit_table(m: mujoco.MjModel) -> np.ndarray:
+    """Per joint: the soft-limit law MuJoCo applies at rest, read off the compiled model
+    (range, margin, solref -> stiffness k with the refsafe rule, solimp, dof_invweight0)."""
+    out = np.zeros((m.njnt, 11))
+    refsafe = not (m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_REFSAFE))
+    limits_on = not (m.opt.disableflags & (int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
+                                           | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)))
+    for j in range(m.njnt):
+        timeconst, dampratio = m.jnt_solref[j]
+        dmax = min(max(m.jnt_solimp[j, 1], _MINIMP), _MAXIMP)
+        if timeconst > 0:
+            if refsafe:
+                timeconst = max(timeconst, 2.0 * m.opt.timestep)
+            k = 1.0 / (dmax ** 2 * timeconst ** 2 * dampratio ** 2)
+        else:
+            k = -timeconst / dmax ** 2
+        out[j] = [float(bool(m.jnt_limited[j]) and limits_on), *m.jnt_range[j],
+                  m.jnt_margin[j], k, *m.jnt_solimp[j],
+                  m.dof_invweight0[m.jnt_dofadr[j]]]
+    return out
+
+
+class _Solver:
+    """Per-model compiled solver state: a private MjData, parameter and limit tables."""
+
+    def __init__(self, model: ArmModel):
+        m = copy.copy(model.mj_model)
+        self.model = model
+        self.m = m
+        self.d = mujoco.MjData(m)
+        self.d.qvel[:] = 0.0  # never set: cvel stays 0, so mj_rne gives the gravity torques
+        self.P = np.ascontiguousarray(model.params.table)
+        self.LM = limit_table(m)
+        self.jidx = np.concatenate([m.ten_J_rowadr, m.ten_J_rownnz, m.ten_J_colind]
+                                   ).astype(np.int64)
+        self.bias = np.zeros(m.nv)
+        self.jacp = np.zeros((3, m.nv))
+        self.jacr = np.zeros((3, m.nv))
+        start = relaxed_start(model)
+        self.u0 = np.ascontiguousarray(start.u0, dtype=float)
+        self.q_start = np.ascontiguousarray(start.q, dtype=float)
+        self.lce_start = np.ascontiguousarray(start.l_ce0, dtype=float)
+
+    def handles(self) -> tuple:
+        d = self.d
+        return (self.m._address, d._address, *_extra_functions(), d.qpos, d.ten_length,
+                d.ten_J, self.jidx, np.ascontiguousarray(self.model.tendon_ids, dtype=np.int64),
+                self.bias, d.qfrc_passive, d.site_xpos, int(self.model.hand_site_id),
+                self.jacp, self.jacr)
+
+
+_SOLVERS: dict[str, _Solver] = {}
+
+
+def _solver(model: ArmModel) -> _Solver:
+    # keyed by content: the solver holds only deterministic functions of the model
+    key = model.sha256
+    if key not in _SOLVERS:
+        if model.mj_model.neq or model.mj_model.tendon_limited.any():
+            raise ValueError("rest postures support joint limits only: the model has equality "
+                             "constraints or tendon limits")
+        _SOLVERS[key] = _Solver(model)
+    return _SOLVERS[key]
+
+
+@dataclass(frozen=True)
+class RestPosture:
+    """The rest posture of one stimulation (see :func:`rest_posture`).
+
+    Attributes:
+        u: the stimulation.
+        q: joint angles (shoulder, elbow) [rad].
+        hand: hand position (x, z) in the world [m].
+        l_ce, lam, f_mtu: per muscle, static CE length [m], l_CE / l_CEopt, MTU force [N].
+        residual: joint torque residual R(q, u) [N m] (zero at a rest posture).
+        converged: the solve met its tolerance.
+        physical: every CE length inside (0, l_MTU) and lambda <= 2.5 (the simulator's range).
+        limit: per joint -1 resting on its lower limit, +1 on its upper limit, 0 free.
+        stiffness: eigenvalues (ascending) of the static stiffness K = -dR/dq [N m / rad].
+        stable: K positive definite (a minimum of the potential).
+        fold: the continuation passed a fold (the followed rest posture vanished on the way
+            and the arm snapped to another one): the movement's end is less certain there.
+        dq_du: dq_rest/du (2, n) [rad]; dhand_du: dhand_rest/du (2, n) [m].
+        iterations: Newton iterations of the last solve.
+    """
+
+    u: np.ndarray
+    q: np.ndarray
+    hand: np.ndarray
+    l_ce: np.ndarray
+    lam: np.ndarray
+    f_mtu: np.ndarray
+    residual: np.ndarray
+    converged: bool
+    physical: bool
+    limit: np.ndarray
+    stiffness: np.ndarray
+    stable: bool
+    fold: bool
+    dq_du: np.ndarray
+    dhand_du: np.ndarray
+    iterations: int = 0
+
+    @property
+    def ok(self) -> bool:
+        """Converged, physical and stable: a rest posture the arm can hold."""
+        return self.converged and self.physical and self.stable
+
+    @property
+    def at_limit(self) -> bool:
+        """Whether a joint limit holds the arm at rest."""
+        return bool(np.any(self.limit != 0))
+
+
+@dataclass(frozen=True)
+class RestPostures:
+    """Rest postures of a batch of stimulations: the fields of :class:`RestPosture`, stacked
+    along a leading axis of length len(U)."""
+
+    u: np.ndarray
+    q: np.ndarray
+    hand: np.ndarray
+    l_ce: np.ndarray
+    lam: np.ndarray
+    f_mtu: np.ndarray
+    residual: np.ndarray
+    converged: np.ndarray
+    physical: np.ndarray
+    limit: np.ndarray
+    stiffness: np.ndarray
+    stable: np.ndarray
+    fold: np.ndarray
+    dq_du: np.ndarray
+    dhand_du: np.ndarray
+    iterations: np.ndarray = field(repr=False)
+
+    def __len__(self) -> int:
+        return len(self.u)
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.converged & self.physical & self.stable
+
+    @property
+    def at_limit(self) -> np.ndarray:
+        return np.any(self.limit != 0, axis=1)
+
+    def __getitem__(self, i: int) -> RestPosture:
+        return RestPosture(**{f: (getattr(self, f)[i].item()
+                                  if getattr(self, f)[i].ndim == 0 else getattr(self, f)[i])
+                              for f in self.__dataclass_fields__})
+
+
+def _check_u(model: ArmModel, U) -> np.ndarray:
+    arr = np.asarray(U, dtype=float)
+    n = model.n_muscles
+    if arr.ndim not in (1, 2) or arr.shape[-1] != n:
+        raise ValueError(f"u must have {n} entries per stimulation (one per muscle: "
+                         f"{', '.join(model.muscle_names)}), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("u must be finite (got NaN or inf)")
+    if arr.size and (arr.min() < 0.0 or arr.max() > 1.0):
+        raise ValueError(f"u must lie in [0, 1], got values in [{arr.min():g}, {arr.max():g}]")
+    return np.ascontiguousarray(np.atleast_2d(arr))
+
+
+def rest_postures(model: ArmModel, U, *, q_init=None, options: RestOptions | None = None
+                  ) -> RestPostures:
+    """Rest postures of the stimulations U (m, n): the batched :func:`rest_posture`.
+
+    Args:
+        model: the arm.
+        U: stimulations in [0, 1], shape (m, n_muscles) or (n_muscles,).
+        q_init: None (default): each rest posture is followed by continuation from the relaxed
+            start (the basin the movement from the start ends in). An array (m, 2) of postures
+            near the wanted solutions (e.g. the rest postures of nearby stimulations): a plain
+            local solve from there, much faster, for callers that track a solution they got by
+            continuation (the result is the rest posture nearest downhill from q_init).
+        options: numerical settings (:class:`RestOptions`).
+    """
+    U = _check_u(model, U)
+    opts = RestOptions() if options is None else options
+    s = _solver(model)
+    m_rows, n = U.shape
+    use_init = q_init is not None
+    Q_init = (np.zeros((m_rows, 2)) if q_init is None
+              else np.ascontiguousarray(np.broadcast_to(np.asarray(q_init, float), (m_rows, 2))))
+    if not np.all(np.isfinite(Q_init)):
+        raise ValueError("q_init must be finite")
+    o = np.array([opts.tol, opts.fd_step, opts.max_step, float(opts.max_iter)])
+    c = np.array([opts.ds, opts.du, opts.fold_jump])
+    out = dict(Q=np.zeros((m_rows, 2)), LCE=np.zeros((m_rows, n)), FM=np.zeros((m_rows, n)),
+               RES=np.zeros((m_rows, 2)),
+               HAND=np.zeros((m_rows, 2)), KS=np.zeros((m_rows, 2, 2)),
+               DQ=np.zeros((m_rows, 2, n)), DH=np.zeros((m_rows, 2, n)),
+               ENG=np.zeros((m_rows, 2), dtype=np.int64), STATUS=np.zeros(m_rows, np.int64),
+               FOLDS=np.zeros(m_rows, np.int64), ITER=np.zeros(m_rows, np.int64))
+    _batch(s.handles(), s.P, s.LM, U, s.u0, s.q_start, s.lce_start, Q_init, use_init, o, c,
+           *out.values())
+    K = out["KS"]
+    eig = np.linalg.eigvalsh(K) if m_rows else np.zeros((0, 2))
+    status = out["STATUS"]
+    return RestPostures(
+        u=U.copy(), q=out["Q"], hand=out["HAND"], l_ce=out["LCE"],
+        lam=out["LCE"] / model.params["l_CEopt"], f_mtu=out["FM"], residual=out["RES"],
+        converged=status != _NOT_CONVERGED, physical=status != _NONPHYSICAL,
+        limit=out["ENG"], stiffness=eig, stable=eig[:, 0] > 0.0, fold=out["FOLDS"] > 0,
+        dq_du=out["DQ"], dhand_du=out["DH"], iterations=out["ITER"])
+
+
+def rest_posture(model: ArmModel, u, *, q_init=None, options: RestOptions | None = None
+                 ) -> RestPosture:
+    """The posture the arm comes to rest in under the held stimulation u.
+
+    By default the rest posture is followed by continuation from the relaxed start (module
+    docstring), which is the one the simulated movement ends in (validated in docs/model.md);
+    ``q_init`` instead solves locally from a given posture. Never raises for a stimulation in
+    range: a failed or unstable solve is returned with its flags (``converged``, ``physical``,
+    ``stable``, ``fold``).
+
+    Raises:
+        ValueError: u of the wrong length, outside [0, 1] or not finite.
+    """
+    u = np.asarray(u, dtype=float)
+    if u.ndim != 1:
+        raise ValueError(f"rest_posture takes one stimulation of shape ({model.n_muscles},); "
+                         "use rest_postures for several")
+    qi = None if q_init is None else np.asarray(q_init, float).reshape(1, 2)
+    return rest_postures(model, u[None], q_init=qi, options=options)[0]
+
+
+def limit_torque(model: ArmModel, q) -> np.ndarray:
+    """The joint-limit torque MuJoCo applies at rest (zero velocity and acceleration) at q."""
+    tau = np.zeros(2)
+    eng = np.zeros(2, dtype=np.int64)
+    _limit_torque(np.asarray(q, dtype=float), _solver(model).LM, tau, eng)
+    return tau
+
+
+
+def _seed_grid(model: ArmModel, grid: int) -> np.ndarray:
+    m = model.mj_model
+    lo = np.where(m.jnt_limited, m.jnt_range[:, 0], -np.pi)
+    hi = np.where(m.jnt_limited, m.jnt_range[:, 1], np.pi)
+    s = (np.arange(grid) + 0.5) / grid
+    return np.array([[lo[0] + a * (hi[0] - lo[0]), lo[1] + b * (hi[1] - lo[1])]
+                     for a in s for b in s])
+
+
+def rest_alternatives(model: ArmModel, u, grid: int = 4, *, atol: float = 1e-4) -> RestPostures:
+    """Every distinct stable rest posture of u: the continuation result first, then those found
+    by local solves from a grid x grid of seeds over the joint ranges. More than one means the
+    held stimulation is multistable: which posture the movement ends in then depends on its
+    dynamics (docs/model.md: how often the continuation map picks another one)."""
+    u = _check_u(model, u)
+    if u.shape[0] != 1:
+        raise ValueError("rest_alternatives takes one stimulation")
+    seeds = _seed_grid(model, grid)
+    first = rest_postures(model, u)
+    local = rest_postures(model, np.repeat(u, len(seeds), axis=0), q_init=seeds)
+    picked = [first[0]]
+    for i in np.flatnonzero(local.ok):
+        if all(np.abs(local.q[i] - r.q).max() > atol for r in picked):
+            picked.append(local[int(i)])
+    return RestPostures(**{f: np.stack([np.asarray(getattr(r, f)) for r in picked])
+                           for f in RestPostures.__dataclass_fields__})

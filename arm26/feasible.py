@@ -148,13 +148,16 @@ class FeasibleSet:
 
     # -- projection ----------------------------------------------------------------------------
 
-    def project(self, u, *, max_iter: int = 40, max_step: float = 0.25) -> Projection:
+    def project(self, u, *, max_iter: int = 40, max_step: float = 0.25, rounds: int = 3
+                ) -> Projection:
         """Move u to a nearby u' in the box whose rest hand meets the target (within 1e-6 m).
 
         Minimum-norm Gauss-Newton steps u <- u - A^T (A A^T)^{-1} c on the coordinates not held
         at a bound (A = dc/du by the implicit function theorem), each step at most
         ``max_step`` long; the rest posture is tracked by local solves from the previous one,
-        and the result is checked against the continuation map from the relaxed start.
+        and the result is checked against the continuation map from the relaxed start (if the
+        movement ends in another rest posture, the steps continue from that one, at most
+        ``rounds`` times).
         """
         u = np.asarray(u, dtype=float)
         if u.shape != (self.n,) or not np.all(np.isfinite(u)):
@@ -164,38 +167,50 @@ class FeasibleSet:
         x = u.copy()
         r = rest_posture(self.model, x)
         message = ""
-        it = 0
-        for it in range(max_iter + 1):  # noqa: B007 - `it` is reported
-            if not r.ok:
-                message = "no stable rest posture on the way"
+        total = 0
+        success = False
+        for _round in range(rounds):
+            x, r, it, message = self._newton(x, r, max_iter, max_step)
+            total += it
+            if message:
                 break
+            # the movement from the relaxed start must end in the tracked rest posture; where
+            # the stimulation is multistable it may end in another one: continue from there
+            check = rest_posture(self.model, x)
+            if check.ok and np.allclose(check.q, r.q, atol=1e-7):
+                success = True
+                break
+            r = check
+            message = ("the projected stimulation's movement ends in another rest posture "
+                       f"(hand {np.round(check.hand, 4)} m)")
+        c = self._miss_one(r)[0] if r.ok else np.array([np.nan])
+        success = success and bool(np.all(np.abs(c) <= PROJECTION_TOL))
+        miss = float(c[0]) if self.kind == "bar" else float(np.linalg.norm(c))
+        return Projection(u=x if success else u.copy(), success=success, miss=miss,
+                          hand=r.hand.copy(), q=r.q.copy(), distance=float(np.linalg.norm(x - u)),
+                          iterations=total, message="" if success else message)
+
+    def _newton(self, x, r, max_iter, max_step):
+        """Gauss-Newton on the miss, tracking the rest posture by local solves."""
+        for it in range(max_iter + 1):
+            if not r.ok:
+                return x, r, it, "no stable rest posture on the way"
             c, A = self._miss_one(r)
             if np.all(np.abs(c) <= 0.5 * PROJECTION_TOL):
-                break
+                return x, r, it, ""
             if it == max_iter:
-                message = f"no convergence in {max_iter} iterations (miss {np.abs(c).max():.3g} m)"
-                break
+                return x, r, it, (f"no convergence in {max_iter} iterations "
+                                  f"(miss {np.abs(c).max():.3g} m)")
             step = _min_norm_step(A, c, x)
             if step is None:
-                message = "the target is out of reach from here (every coordinate at a bound)"
-                break
+                return x, r, it, ("the target is out of reach from here "
+                                  "(every coordinate at a bound)")
             norm = np.linalg.norm(step)
             if norm > max_step:
                 step *= max_step / norm
             x = np.clip(x + step, 0.0, 1.0)
             r = rest_posture(self.model, x, q_init=r.q)
-        c, _ = self._miss_one(r) if r.ok else (np.array([np.nan]), None)
-        success = not message and bool(np.all(np.abs(c) <= PROJECTION_TOL))
-        if success:  # the movement from the relaxed start must end in this rest posture
-            check = rest_posture(self.model, x)
-            if not (check.ok and np.allclose(check.q, r.q, atol=1e-7)):
-                success = False
-                message = ("the projected stimulation's movement ends in another rest posture "
-                           f"(hand {np.round(check.hand, 4)} m)")
-        miss = float(c[0]) if self.kind == "bar" else float(np.linalg.norm(c))
-        return Projection(u=x if success else u.copy(), success=success, miss=miss,
-                          hand=r.hand.copy(), q=r.q.copy(), distance=float(np.linalg.norm(x - u)),
-                          iterations=it, message=message)
+        return x, r, max_iter, ""
 
     def _miss_one(self, r) -> tuple[np.ndarray, np.ndarray]:
         if self.kind == "bar":

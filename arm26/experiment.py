@@ -63,6 +63,7 @@ import numpy as np
 from . import costs as _costs
 from .model import ArmModel
 from .recording import RecordingError, RunWriter, _dumps, read_run
+from .rest import rest_postures
 from .tasks import PointToManifold, Task, task_from_dict
 from .trajectory import Trajectory
 
@@ -72,6 +73,14 @@ __all__ = ["run_experiment", "resume_experiment", "RunResult", "Progress",
 
 #: Optimiser names accepted by :func:`run_experiment`.
 OPTIMIZERS = ("bo", "random")
+#: How the task enters a run: "task" (default): the rest posture must fulfil the task within
+#: ``tol`` (a known constraint of the optimiser), the objective is J_opt; "penalty": the
+#: paper's eq. 7 literally, J_total = task.constraint + weight * J_opt.
+CONSTRAINT_MODES = ("task", "penalty")
+#: Default task tolerance of the "task" mode [m].
+DEFAULT_TOL = 0.005
+#: Default size of the pool of feasible points BO draws its initial design and restarts from.
+DEFAULT_POOL = 128
 #: Relative margin of the failed-episode penalty above the worst valid J_total.
 PENALTY_MARGIN = 0.1
 #: Penalty told for a failed episode before any valid one exists [same units as J_total].
@@ -277,9 +286,24 @@ def _check_duration(duration: Any) -> float | None:
     return d
 
 
+def _constraint_config(constraint: str, tol: float, pool: int) -> dict:
+    if constraint not in CONSTRAINT_MODES:
+        raise ValueError(f"constraint must be one of {', '.join(CONSTRAINT_MODES)}, got "
+                         f"{constraint!r}")
+    if constraint == "penalty":
+        return {"mode": "penalty", "objective": "J_total = task.constraint + weight * J_opt"}
+    tol = float(tol)
+    if not (math.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a positive distance [m], got {tol!r}")
+    return {"mode": "task", "tol": tol, "pool": _check_int("pool", pool, 1),
+            "objective": "J_opt of stimulations whose rest posture fulfils the task within tol",
+            "told": "log(J_opt)", "missed": "rest_gap > tol: penalty"}
+
+
 def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: int,
                  n_init: int, beta: float, restarts: int, seed: int, duration: float | None,
-                 batch_size: int, chunk: int, sim: dict, cost_options: dict) -> dict:
+                 batch_size: int, chunk: int, sim: dict, cost_options: dict,
+                 constraint: dict) -> dict:
     settings: dict[str, Any] = {"seed": seed}
     if optimizer == "bo":
         settings.update(beta=beta, n_init=n_init, restarts=restarts, batch_size=batch_size)
@@ -291,20 +315,39 @@ def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: 
         "budget": n_init + iters, "task": task.to_dict(), "duration": duration, "sim": sim,
         "model_path": None if model.path is None else str(model.path),
         "model_sha256": model.sha256,
-        "j_total": "task.constraint + 0.01 * J_opt",
+        "j_total": ("task.constraint + 0.01 * J_opt" if constraint["mode"] == "penalty"
+                    else "J_opt (the task is a constraint on the rest posture)"),
         "penalty": {"margin": PENALTY_MARGIN, "no_finite": PENALTY_NO_FINITE},
+        "constraint": constraint,
     }
 
 
-def _make_optimizer(config: dict, n_muscles: int):
+def _task_constraint(config: dict, model: ArmModel, task: Task):
+    """The feasible set of a task-mode run as the optimisers take it (None in penalty mode)."""
+    c = config.get("constraint") or {"mode": "penalty"}
+    if c["mode"] != "task":
+        return None
+    from .feasible import TaskConstraint, feasible_set
+
+    return TaskConstraint(feasible_set(model, task, c["tol"]), seed=config["seed"],
+                          pool_size=c["pool"], fresh=config["optimizer"] != "bo")
+
+
+def _make_optimizer(config: dict, n_muscles: int, tc=None):
     import optim
 
     s = config["optimizer_settings"]
     bounds = [[0.0, 1.0]] * n_muscles
+    cons = None
+    if tc is not None:
+        tol = config["constraint"]["tol"]
+        cons = optim.Constraints(tc.fun, tc.sample,
+                                 name=f"rest posture within {1e3 * tol:g} mm of the target")
     if config["optimizer"] == "bo":
         return optim.BayesianOptimizer(bounds, seed=s["seed"], beta=s["beta"],
-                                       n_init=s["n_init"], restarts=s["restarts"])
-    return optim.RandomSearch(bounds, seed=s["seed"])
+                                       n_init=s["n_init"], restarts=s["restarts"],
+                                       constraints=cons)
+    return optim.RandomSearch(bounds, seed=s["seed"], constraints=cons)
 
 
 # ============================================================================ the loop parts
@@ -324,26 +367,72 @@ class _Penalty:
         self.lo, self.hi = min(self.lo, J), max(self.hi, J)
 
 
-def _evaluate(key: str, traj: Trajectory, task: Task, options: dict,
-              penalty: _Penalty) -> dict:
-    """Summary fields of one episode: J_total (told), costs, J_opt, penalised (+ J_raw)."""
-    out: dict[str, Any] = {}
+def _rest_fields(traj: Trajectory, rest, task: Task) -> dict:
+    """Where the episode's stimulation leaves the arm (arm26.rest) against where the episode
+    ended: the rest hand, its distance from the last sample (a capped creep or another basin
+    shows here) and the episode's own miss of the task."""
+    out: dict[str, Any] = {
+        "rest_x": float(rest.hand[0]), "rest_z": float(rest.hand[1]),
+        "rest_q": [float(v) for v in rest.q], "rest_ok": bool(rest.ok),
+        "rest_limit": [int(v) for v in rest.limit]}
+    if traj.n:
+        end = np.asarray(traj.hand[-1], dtype=float)
+        out["rest_gap"] = float(np.linalg.norm(end - rest.hand))
+        if isinstance(task, PointToManifold):
+            out["miss"] = float(end[0] - task.bar_x)
+        else:
+            out["miss"] = float(np.linalg.norm(end - np.asarray(task.target)))
+    return out
+
+
+def _rest_miss(rest, task: Task) -> float:
+    if isinstance(task, PointToManifold):
+        return float(rest.hand[0] - task.bar_x)
+    return float(np.linalg.norm(rest.hand - np.asarray(task.target)))
+
+
+def _evaluate(key: str, traj: Trajectory, task: Task, config: dict, st: _State,
+              rest) -> dict:
+    """Summary fields of one episode: J_total (the run's objective), y (told to the optimiser),
+    costs, J_opt, the rest posture and the episode's own miss, penalised (+ J_raw)."""
+    out: dict[str, Any] = _rest_fields(traj, rest, task)
     terms: dict[str, float] | None = None
     raw = math.nan
+    mode = (config.get("constraint") or {"mode": "penalty"})["mode"]
     if not traj.status.startswith("failed"):
         try:
-            terms = _costs.terms(key, traj, task, **options)
-            raw = float(terms["J_total"])
+            terms = _costs.terms(key, traj, task, **config["cost_options"])
         except (ArithmeticError, ValueError, TypeError, KeyError, IndexError) as exc:
             out["cost_error"] = f"{type(exc).__name__}: {exc}"
     if terms is not None:
         out["costs"] = terms
         out["J_opt"] = float(terms["J_opt"])
-    if math.isfinite(raw):
-        penalty.add(raw)
-        out.update(J_total=raw, penalised=False)
+        raw = float(terms["J_total"] if mode == "penalty" else terms["J_opt"])
+        if mode == "task":
+            out["J_eq7"] = float(terms["J_total"])
+    if mode == "task":
+        tol = config["constraint"]["tol"]
+        out["rest_miss"] = _rest_miss(rest, task)
+        out["feasible"] = bool(rest.ok and abs(out["rest_miss"]) <= tol)
+        # the constraint was checked on the rest posture: an episode that did not arrive there
+        # (another basin, or still creeping more than tol away at the time cap) missed anyway
+        missed = (config["duration"] is None
+                  and not (out.get("rest_gap", math.inf) <= tol and out["feasible"]))
+        out["missed"] = bool(missed)
+        if missed:
+            raw_y = math.nan
+        else:
+            raw_y = math.log(max(raw, 1e-300)) if math.isfinite(raw) and raw >= 0 else math.nan
     else:
-        out.update(J_total=penalty.value(), penalised=True, J_raw=raw)
+        missed = False
+        raw_y = raw
+    if math.isfinite(raw) and math.isfinite(raw_y):
+        st.penalty.add(raw)
+        st.ypenalty.add(raw_y)
+        out.update(J_total=raw, y=raw_y, penalised=False)
+    else:
+        out.update(J_total=st.penalty.value(), y=st.ypenalty.value(), penalised=True,
+                   J_raw=raw)
     return out
 
 
@@ -429,6 +518,8 @@ class _State:
     penalty: _Penalty
     n_done: int
     group: int
+    ypenalty: _Penalty = field(default_factory=lambda: _Penalty())
+    tc: Any = None  # the task constraint of a task-mode run (arm26.feasible.TaskConstraint)
     pending: np.ndarray | None = None   # points of a cut-short ask still to simulate
     pending_group: int = -1
     pending_pos: int = 0
@@ -483,12 +574,14 @@ def _next_ask(config: dict, st: _State, remaining: int) -> tuple:
 
 
 def _episode(key: str, traj: Trajectory, task: Task, config: dict, st: _State, x: np.ndarray,
-             clock: _Clock) -> dict:
+             rest, clock: _Clock) -> dict:
     """Cost of one episode, told to the optimiser; returns the summary fields."""
     t0 = time.perf_counter()
-    fields = _evaluate(key, traj, task, config["cost_options"], st.penalty)
+    fields = _evaluate(key, traj, task, config, st, rest)
+    if st.tc is not None:
+        st.tc.add_anchors(x, rest.q)
     t1 = time.perf_counter()
-    st.opt.tell(x, fields["J_total"])
+    st.opt.tell(x, fields["y"])
     clock.cost += t1 - t0
     clock.optimizer += time.perf_counter() - t1
     return fields
@@ -506,8 +599,10 @@ def _run_loop(model: ArmModel, task: Task, config: dict, writer: RunWriter, st: 
         trajs = _simulate(model, pts, config["duration"], config["sim"])
         t_sim = time.perf_counter() - t0
         clock.simulate += t_sim
+        with clock.measure("cost"):
+            rests = rest_postures(model, pts)
         for j, traj in enumerate(trajs):
-            fields = _episode(key, traj, task, config, st, pts[j], clock)
+            fields = _episode(key, traj, task, config, st, pts[j], rests[j], clock)
             opt_info: dict[str, Any] = {"group": g, "pos": pos0 + j, "size": pos0 + len(pts)}
             timing: dict[str, Any] = {"simulate": t_sim / len(pts), "batch": len(pts)}
             if j == 0 and info is not None:
@@ -525,23 +620,28 @@ def _run_loop(model: ArmModel, task: Task, config: dict, writer: RunWriter, st: 
                 return
 
 
-def _restore(config: dict, episodes: list[dict], n_muscles: int) -> _State:
+def _restore(config: dict, episodes: list[dict], model: ArmModel, task: Task) -> _State:
     """Optimiser and loop state after the recorded episodes (see the module docstring)."""
-    opt = _make_optimizer(config, n_muscles)
+    tc = _task_constraint(config, model, task)
+    opt = _make_optimizer(config, model.n_muscles, tc)
     penalty = _Penalty()
-    st = _State(opt=opt, penalty=penalty, n_done=len(episodes), group=-1)
+    st = _State(opt=opt, penalty=penalty, n_done=len(episodes), group=-1, tc=tc)
     if not episodes:
         return st
     for e in episodes:
         if not e.get("penalised", False):
             penalty.add(float(e["J_total"]))
+            st.ypenalty.add(float(e.get("y", e["J_total"])))
         st.best_J = min(st.best_J, float(e["J_total"]))
+    if tc is not None:
+        tc.add_anchors(np.array([e["u"] for e in episodes], dtype=float),
+                       np.array([e["rest_q"] for e in episodes], dtype=float))
     lead_i = max(i for i, e in enumerate(episodes) if "state" in e.get("opt", {}))
     lead = episodes[lead_i]["opt"]
     state = dict(lead["state"])
     state["X"] = [list(map(float, e["u"])) for e in episodes]
-    state["y"] = [float(e["J_total"]) for e in episodes]
-    st.opt = type(opt).from_state(state)
+    state["y"] = [float(e.get("y", e["J_total"])) for e in episodes]
+    st.opt = type(opt).from_state(state, constraints=opt.constraints)
     st.group = int(lead["group"])
     n_in_group = len(episodes) - lead_i
     size = int(lead.get("size", 1))
@@ -656,6 +756,9 @@ def run_experiment(
     chunk: int = RANDOM_CHUNK,
     cost_options: Mapping[str, Any] | None = None,
     fsync: bool = True,
+    constraint: str = "task",
+    tol: float = DEFAULT_TOL,
+    pool: int = DEFAULT_POOL,
 ) -> RunResult:
     """Run one optimisation (module docstring) and record it; returns a :class:`RunResult`.
 
@@ -680,6 +783,11 @@ def run_experiment(
         fsync: sync the run file to disk in the background, at most once a second (power-loss
             safety; a killed process loses only the episode in flight either way; see
             arm26.recording).
+        constraint: "task" (default): only stimulations whose rest posture fulfils the task
+            within ``tol`` are asked (arm26.feasible), and the objective J_total is J_opt;
+            "penalty": the paper's eq. 7 literally, J_total = task term + weight * J_opt.
+        tol: the task tolerance of the "task" mode [m] (default 5 mm).
+        pool: number of feasible points BO draws its initial design and restarts from.
 
     Raises:
         ValueError: a bad argument (the message names it), or a resume file whose recorded
@@ -701,7 +809,8 @@ def run_experiment(
     key = _costs.resolve(cost)
     task = PointToManifold.for_model(model) if task is None else task
     config = _make_config(model, task, key, optimizer, iters, n_init, beta, restarts, seed,
-                          duration, batch_size, chunk, _check_sim(sim), dict(cost_options or {}))
+                          duration, batch_size, chunk, _check_sim(sim), dict(cost_options or {}),
+                          _constraint_config(constraint, tol, pool))
     json.loads(_dumps(config))  # JSON-able, else TypeError now rather than mid-run
     if resume is not None:
         return _execute(model, task, config, Path(resume), progress, fsync, resume=True)
@@ -728,6 +837,11 @@ def resume_experiment(path: str | Path, iters: int | None = None,
     for k in ("cost", "optimizer", "optimizer_settings", "iters", "n_init", "task"):
         if k not in config:
             raise ValueError(f"{path}: not a run of arm26.experiment (config lacks {k!r})")
+    mode = (config.get("constraint") or {}).get("mode")
+    if mode not in CONSTRAINT_MODES:
+        raise ValueError(f"{path}: the run file does not say which constraint mode made it "
+                         f"(config 'constraint' is {config.get('constraint')!r}; known modes: "
+                         f"{', '.join(CONSTRAINT_MODES)}); it cannot be resumed")
     if iters is not None:
         config["iters"] = _check_int("iters", iters, 1)
         config["budget"] = config["n_init"] + config["iters"]
@@ -759,7 +873,7 @@ def _execute(model: ArmModel, task: Task, config: dict, path: Path,
     n_resumed = len(episodes)
     st = _State(opt=None, penalty=_Penalty(), n_done=n_resumed, group=-1)
     try:
-        st = _restore(config, episodes, model.n_muscles)
+        st = _restore(config, episodes, model, task)
 
         def report(last: float | None) -> None:
             if progress is not None:

@@ -32,7 +32,7 @@ from .model import ArmModel
 from .rest import RestPostures, rest_posture, rest_postures
 from .tasks import PointToManifold, PointToPoint
 
-__all__ = ["FeasibleSet", "Projection", "feasible_set", "DEFAULT_TOL"]
+__all__ = ["FeasibleSet", "Projection", "TaskConstraint", "feasible_set", "DEFAULT_TOL"]
 
 #: Default task tolerance [m]: the rest hand within 5 mm of the bar (or the point).
 DEFAULT_TOL = 0.005
@@ -250,8 +250,7 @@ class FeasibleSet:
         rng = np.random.default_rng(0) if rng is None else rng
         seeds = self.sample(rng, starts)
         if not len(seeds):
-            raise ValueError(f"no stimulation brings the hand to rest on the bar at "
-                             f"x = {self.target[0]:.4f} m")
+            raise ValueError(_unreachable_message(self))
         best = {}
         for sign in (1.0, -1.0):  # +1: lowest z, -1: highest z
             found = []
@@ -319,3 +318,83 @@ def _min_norm_step(A: np.ndarray, c: np.ndarray, x: np.ndarray) -> np.ndarray | 
 def feasible_set(model: ArmModel, task, tol: float = DEFAULT_TOL) -> FeasibleSet:
     """The :class:`FeasibleSet` of ``task`` for ``model`` within ``tol`` metres."""
     return FeasibleSet(model, task, tol)
+
+
+class TaskConstraint:
+    """The feasible set in the shape the optimisers take (``optim.Constraints(fun, sample)``).
+
+    * ``fun(X)``: the inequalities of :meth:`FeasibleSet.constraint`. Each rest posture is
+      solved locally from the continuation rest posture of the nearest *anchor* (the points of
+      the pool and every stimulation told so far), so a call costs a few local solves per row
+      and its result depends only on X and the anchors, never on the order of calls.
+    * ``sample(rng, n)``: with ``fresh=False`` (BO: the initial design and the restarts of
+      the acquisition) n distinct rows of a pool of feasible points, drawn once from the seed;
+      with ``fresh=True`` (random testing) n new projected samples.
+    * ``verify(u)``: the continuation map's verdict (the basin the movement ends in) and rest
+      posture, for the point actually simulated.
+
+    Args:
+        fs: the feasible set.
+        seed: seed of the pool.
+        pool_size: number of pool points.
+        fresh: draw new samples instead of pool rows.
+    """
+
+    def __init__(self, fs: FeasibleSet, seed: int = 0, pool_size: int = 128,
+                 fresh: bool = False):
+        self.fs = fs
+        self.seed = int(seed)
+        self.pool_size = int(pool_size)
+        self.fresh = bool(fresh)
+        self._pool: np.ndarray | None = None
+        self._anchor_u = np.zeros((0, fs.n))
+        self._anchor_q = np.zeros((0, 2))
+
+    @property
+    def pool(self) -> np.ndarray:
+        if self._pool is None:
+            rng = np.random.default_rng([self.seed, 0x7EA5])
+            self._pool = self.fs.sample(rng, self.pool_size)
+            if not len(self._pool):
+                raise ValueError(_unreachable_message(self.fs))
+            self.add_anchors(self._pool)
+        return self._pool
+
+    def add_anchors(self, U, q=None) -> None:
+        """Stimulations (and their continuation rest postures, computed if not given) that
+        seed the local solves of ``fun``."""
+        if self._pool is None:  # the pool comes first, whatever the order of calls
+            _ = self.pool
+        U = np.atleast_2d(np.asarray(U, dtype=float))
+        if q is None:
+            q = rest_postures(self.fs.model, U).q
+        self._anchor_u = np.vstack([self._anchor_u, U])
+        self._anchor_q = np.vstack([self._anchor_q, np.atleast_2d(q)])
+
+    def fun(self, X) -> tuple[np.ndarray, np.ndarray]:
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        _ = self.pool
+        d2 = ((X[:, None, :] - self._anchor_u[None, :, :]) ** 2).sum(axis=2)
+        q0 = self._anchor_q[np.argmin(d2, axis=1)]
+        return self.fs.constraint(np.clip(X, 0.0, 1.0), q_init=q0)
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        if self.fresh:
+            return self.fs.sample(rng, n)
+        pool = self.pool
+        idx = rng.choice(len(pool), size=min(int(n), len(pool)), replace=False)
+        return pool[np.sort(idx)]
+
+    def verify(self, u):
+        """(feasible, rest posture) of u by the continuation map."""
+        R = rest_postures(self.fs.model, np.clip(np.asarray(u, dtype=float), 0.0, 1.0)[None])
+        g, _ = self.fs._constraint_from(R)
+        return bool(np.all(g <= 0.0)), R[0]
+
+
+def _unreachable_message(fs: FeasibleSet) -> str:
+    if fs.kind == "bar":
+        return (f"no stimulation in [0, 1]^{fs.n} brings the hand to rest on the bar at "
+                f"x = {fs.target[0]:.4f} m (within {fs.tol:g} m)")
+    return (f"no stimulation in [0, 1]^{fs.n} brings the hand to rest at "
+            f"({fs.target[0]:.4f}, {fs.target[1]:.4f}) m (within {fs.tol:g} m)")

@@ -4,7 +4,8 @@ Knows nothing of the arm (imports nothing from ``arm26``).  See docs/optim.md.
 """
 
 from optim.bo import BayesianOptimizer
+from optim.constraints import Constraints
 from optim.gp import GaussianProcess
 from optim.random_search import RandomSearch
 
-__all__ = ["BayesianOptimizer", "RandomSearch", "GaussianProcess"]
+__all__ = ["BayesianOptimizer", "RandomSearch", "GaussianProcess", "Constraints"]

@@ -24,7 +24,13 @@ import numpy as np
 
 from optim.gp import GaussianProcess
 
-__all__ = ["ucb", "maximize_box", "BoxMaxResult"]
+__all__ = [
+    "ucb",
+    "maximize_box",
+    "BoxMaxResult",
+    "maximize_constrained",
+    "ConstrainedMaxResult",
+]
 
 # sigma is floored at sqrt(1e-12 alpha): below that the variance is round-off, and treating sigma as
 # constant there keeps its gradient (d var / 2 sigma) finite
@@ -260,3 +266,216 @@ def _covered(x: np.ndarray, f: np.ndarray, active: np.ndarray, tol: float) -> np
 def _projected_gradient_small(x: np.ndarray, g: np.ndarray, gtol: float) -> np.ndarray:
     """Per row: is the projected gradient (of the minimisation) below gtol in the max norm?"""
     return np.abs(np.clip(x - g, 0.0, 1.0) - x).max(axis=1) <= gtol
+
+
+# ---------------------------------------------------------------------- known constraints
+class ConstrainedMaxResult(NamedTuple):
+    """Outcome of :func:`maximize_constrained`."""
+
+    x: np.ndarray  # (d,) the chosen feasible point
+    value: float  # acquisition value there
+    source: str  # "polished" (an SLSQP end point), "restored" (pulled back into the set), "start"
+    n_polished: int  # starts polished by SLSQP
+    n_rounds: int  # lockstep rounds (each one batched acquisition and constraint call)
+    n_evals: int  # points evaluated by the acquisition during the polish
+    n_infeasible_ends: int  # SLSQP end points that violated g <= 0 (restored or dropped)
+
+
+def _slsqp_kernel() -> Callable | None:
+    """scipy's reverse-communication SLSQP step (scipy >= 1.16), or None if unavailable."""
+    try:
+        from scipy.optimize._slsqplib import slsqp
+    except ImportError:  # pragma: no cover - older or newer scipy: the sequential path
+        return None
+    return slsqp
+
+
+def _finite_constraints(g: np.ndarray, dg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """g, dg with NaN rows replaced by a clear violation (SLSQP cannot digest NaN)."""
+    bad = ~np.isfinite(g)
+    if not bad.any() and np.all(np.isfinite(dg)):
+        return g, dg
+    finite = g[~bad]
+    big = 10.0 * max(1.0, float(np.abs(finite).max()) if finite.size else 1.0)
+    g = np.where(bad, big, g)
+    dg = np.where(np.isfinite(dg) & ~bad[:, :, None], dg, 0.0)
+    return g, dg
+
+
+def maximize_constrained(
+    fun: Callable[[np.ndarray, int], tuple[np.ndarray, ...]],
+    con: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    starts: np.ndarray,
+    polish: int = 6,
+    maxiter: int = 40,
+    ftol: float = 1e-9,
+    restore_steps: int = 30,
+) -> ConstrainedMaxResult:
+    """Maximise ``fun`` over [0, 1]^d subject to ``con(u) <= 0`` from feasible ``starts``.
+
+    ``fun(U, order)`` is vectorised like the UCB (order 0: values (m,); 1: values and gradients
+    (m, d)); ``con(U)`` returns g (m, k) and the Jacobians (m, k, d).  Every start must be
+    feasible (the caller's sampler guarantees it).  Method:
+
+    1. the acquisition at all starts, one batched call;
+    2. the ``polish`` best starts are polished by SLSQP (scipy's, analytic gradients and
+       constraint Jacobians, box bounds), all of them in lockstep: each round is one batched
+       acquisition call and one batched constraint call for every start that needs a new point;
+    3. an end point with some g > 0 (SLSQP meets constraints only to its tolerance) is pulled
+       back by bisection on the segment from its (feasible) start, ``restore_steps`` halvings,
+       keeping the feasible side;
+    4. the result is the best, by acquisition value, of the feasible end points and *all*
+       starts, so it is always feasible and never worse than the best start.
+    """
+    starts = np.array(starts, dtype=float)
+    k, d = starts.shape
+    values = np.asarray(fun(starts, 0), dtype=float)
+    order = np.argsort(-values, kind="stable")[: max(0, min(polish, k))]
+    best_i = int(np.argmax(values))
+    best = (float(values[best_i]), starts[best_i].copy(), "start")
+    if order.size == 0:
+        return ConstrainedMaxResult(best[1], best[0], "start", 0, 0, 0, 0)
+    kernel = _slsqp_kernel()
+    if kernel is not None:
+        ends, end_vals, rounds, n_evals = _slsqp_lockstep(
+            kernel, fun, con, starts[order], maxiter, ftol
+        )
+    else:  # pragma: no cover - exercised only on a scipy without the kernel
+        ends, end_vals, rounds, n_evals = _slsqp_sequential(fun, con, starts[order], maxiter, ftol)
+    g = con(ends)[0]
+    ok = np.all(g <= 0.0, axis=1)
+    n_bad = int((~ok).sum())
+    source = np.array(["polished"] * ends.shape[0], dtype=object)
+    if n_bad and restore_steps > 0:
+        bad = np.flatnonzero(~ok)
+        pulled = _pull_back(con, starts[order][bad], ends[bad], restore_steps)
+        ends[bad] = pulled
+        end_vals[bad] = np.asarray(fun(pulled, 0), dtype=float)
+        ok[bad] = True  # the bisection keeps the feasible side of every segment
+        source[bad] = "restored"
+    for i in np.flatnonzero(ok):
+        if end_vals[i] > best[0]:
+            best = (float(end_vals[i]), ends[i].copy(), str(source[i]))
+    return ConstrainedMaxResult(best[1], best[0], best[2], int(order.size), rounds, n_evals, n_bad)
+
+
+def _pull_back(con: Callable, inside: np.ndarray, outside: np.ndarray, steps: int) -> np.ndarray:
+    """Bisection on the segments inside -> outside: the feasible point nearest ``outside`` found.
+
+    ``inside`` rows are feasible, ``outside`` rows are not; the invariant keeps t_lo feasible, so
+    the result is feasible (t = 0 is the start itself).  Batched: one constraint call a halving.
+    """
+    lo = np.zeros(inside.shape[0])
+    hi = np.ones(inside.shape[0])
+    step = outside - inside
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        ok = np.all(con(inside + mid[:, None] * step)[0] <= 0.0, axis=1)
+        lo = np.where(ok, mid, lo)
+        hi = np.where(ok, hi, mid)
+    return np.clip(inside + lo[:, None] * step, 0.0, 1.0)
+
+
+def _slsqp_lockstep(
+    kernel: Callable,
+    fun: Callable,
+    con: Callable,
+    x0: np.ndarray,
+    maxiter: int,
+    ftol: float,
+) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """SLSQP from every row of x0, advanced together by scipy's reverse-communication kernel.
+
+    Each instance follows exactly the protocol of ``scipy.optimize.minimize(method="SLSQP")``:
+    objective and constraint values are handed over when the kernel asks for them (mode 1),
+    gradients and Jacobians when it asks for those (mode -1).  Values and gradients are computed
+    together (order 1), so a gradient request at the last evaluated point costs nothing.
+    Minimises -fun subject to -g >= 0 and the unit box.
+    """
+    p, n = x0.shape
+    xs = np.clip(x0.copy(), 0.0, 1.0)
+    a, da = fun(xs, 1)
+    g, dg = _finite_constraints(*con(xs))
+    m = g.shape[1]
+    n_evals = p
+    xl, xu = np.zeros(n), np.ones(n)
+    size = n * (n + 1) // 2 + 3 * m * n + 9 * m + 8 * n * n + 35 * n + 28
+    runs = []
+    for i in range(p):
+        state = {
+            "acc": float(ftol), "alpha": 0.0, "f0": 0.0, "gs": 0.0, "h1": 0.0, "h2": 0.0,
+            "h3": 0.0, "h4": 0.0, "t": 0.0, "t0": 0.0, "tol": 10.0 * ftol, "exact": 0,
+            "inconsistent": 0, "reset": 0, "iter": 0, "itermax": int(maxiter), "line": 0,
+            "m": m, "meq": 0, "mode": 0, "n": n,
+        }
+        runs.append({
+            "state": state,
+            "x": xs[i].copy(),
+            "f": float(-a[i]),
+            "grad": -da[i].copy(),
+            "C": np.asfortranarray(-dg[i]),
+            "d": -g[i].copy(),
+            "mult": np.zeros(m + 2 * n + 2),
+            "buffer": np.zeros(size),
+            "indices": np.zeros(m + 2 * n + 2, dtype=np.int32),
+            # the last evaluated point and its gradient / Jacobian (for the mode -1 requests)
+            "cache": (xs[i].copy(), -da[i].copy(), np.asfortranarray(-dg[i])),
+        })
+    active = list(range(p))
+    rounds = 0
+    while active:
+        rounds += 1
+        need = []
+        for i in active:
+            r = runs[i]
+            kernel(r["state"], r["f"], r["grad"], r["C"], r["d"], r["x"], r["mult"], xl, xu,
+                   r["buffer"], r["indices"])
+            mode = r["state"]["mode"]
+            if mode == 1:
+                need.append(i)
+            elif mode == -1:
+                cx, cg, cC = r["cache"]
+                if np.array_equal(cx, np.clip(r["x"], 0.0, 1.0)):
+                    r["grad"], r["C"] = cg.copy(), np.array(cC, order="F")
+                else:
+                    need.append(i)
+        active = [i for i in active if abs(runs[i]["state"]["mode"]) == 1]
+        if need:
+            U = np.clip(np.array([runs[i]["x"] for i in need]), 0.0, 1.0)
+            a, da = fun(U, 1)
+            g, dg = _finite_constraints(*con(U))
+            n_evals += len(need)
+            for j, i in enumerate(need):
+                r = runs[i]
+                r["cache"] = (U[j].copy(), -da[j].copy(), np.asfortranarray(-dg[j]))
+                if r["state"]["mode"] == 1:
+                    r["f"], r["d"] = float(-a[j]), -g[j].copy()
+                else:
+                    r["grad"], r["C"] = -da[j].copy(), np.asfortranarray(-dg[j])
+    ends = np.clip(np.array([r["x"] for r in runs]), 0.0, 1.0)
+    return ends, np.asarray(fun(ends, 0), dtype=float), rounds, n_evals
+
+
+def _slsqp_sequential(
+    fun: Callable, con: Callable, x0: np.ndarray, maxiter: int, ftol: float
+) -> tuple[np.ndarray, np.ndarray, int, int]:  # pragma: no cover - see _slsqp_kernel
+    """The same solves one after another through the public ``scipy.optimize.minimize``."""
+    from scipy.optimize import minimize
+
+    ends = np.empty_like(x0)
+    n_evals = 0
+    for i, x in enumerate(x0):
+        def obj(u: np.ndarray) -> tuple[float, np.ndarray]:
+            a, da = fun(u[None, :], 1)
+            return float(-a[0]), -da[0]
+
+        cons = {
+            "type": "ineq",
+            "fun": lambda u: -_finite_constraints(*con(u[None, :]))[0][0],
+            "jac": lambda u: -_finite_constraints(*con(u[None, :]))[1][0],
+        }
+        res = minimize(obj, x, jac=True, method="SLSQP", bounds=[(0.0, 1.0)] * x0.shape[1],
+                       constraints=[cons], options={"maxiter": maxiter, "ftol": ftol})
+        ends[i] = np.clip(res.x, 0.0, 1.0)
+        n_evals += int(res.nfev)
+    return ends, np.asarray(fun(ends, 0), dtype=float), 0, n_evals

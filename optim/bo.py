@@ -9,7 +9,14 @@ One BO step (``ask``), in normalised coordinates ``u in [0, 1]^d``:
    Newton method (:func:`optim.acquisition.maximize_box`);
 4. the best end point is returned in the original coordinates.
 
-The first ``n_init`` asks are uniform in the box.  Everything that influences an ask - the
+The first ``n_init`` asks are uniform in the box.
+
+With known ``constraints`` (:class:`optim.Constraints`, docs/optim.md "Known constraints") the
+initial design and the restarts come from the caller's feasible sampler, the UCB is maximised
+subject to g(x) <= 0 (:func:`optim.acquisition.maximize_constrained`: the best ``polish`` starts
+polished by SLSQP in lockstep) and every asked point is checked to be feasible.
+
+Everything that influences an ask - the
 history, the generator state and the warm-start hyperparameters - is in :meth:`state`, so a resumed
 run continues bit-identically; replaying the same tells with the asks interleaved does too.
 """
@@ -22,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from optim.acquisition import maximize_box, ucb
+from optim.acquisition import maximize_box, maximize_constrained, ucb
+from optim.constraints import Constraints
 from optim.gp import GaussianProcess
-from optim.random_search import BoxOptimizer, _validate_q
+from optim.random_search import BoxOptimizer, _validate_q, validate_constraints
 
 __all__ = ["BayesianOptimizer", "penalised_values"]
 
@@ -98,6 +106,11 @@ class BayesianOptimizer(BoxOptimizer):
         BLAS threads during an ask (default 1; None leaves the process setting).  The matrices
         are small, so threads cost more than they gain, and the bits of BLAS results can depend
         on the thread count: a fixed count keeps asks reproducible across environments.
+    constraints:
+        Known constraints g(x) <= 0 with a feasible sampler (:class:`optim.Constraints`), or None
+        (default: the box only, exactly the unconstrained optimiser).
+    polish:
+        With constraints: how many of the best starts (by acquisition value) SLSQP polishes.
     """
 
     kind = "BayesianOptimizer"
@@ -115,8 +128,12 @@ class BayesianOptimizer(BoxOptimizer):
         refit_maxfun: int = 2,
         acq_maxiter: int = 12,
         blas_threads: int | None = 1,
+        constraints: Constraints | None = None,
+        polish: int = 6,
     ) -> None:
         super().__init__(bounds, seed)
+        self.constraints = validate_constraints(constraints)
+        self.polish = _positive_int("polish", polish)
         if (
             isinstance(beta, bool)
             or not isinstance(beta, (int, float))
@@ -169,9 +186,14 @@ class BayesianOptimizer(BoxOptimizer):
         out = np.empty((q, self.dim))
         base = None  # the GP fitted on the told data
         pending: list[np.ndarray] = []
+        n_design = q if self.n_told == 0 else min(q, max(0, self.n_init - self.n_told))
+        design = None
+        if self.constraints is not None and n_design:
+            # the initial design (of this call) from the feasible sampler, in one call
+            design = self._to_unit(self._feasible_draw(n_design))
         for j in range(q):
             if self.n_told + j < self.n_init or self.n_told == 0:
-                u = self._rng.random(self.dim)
+                u = self._rng.random(self.dim) if design is None else design[j]
             else:
                 if base is None:
                     base, yfit = self._fit()
@@ -210,15 +232,17 @@ class BayesianOptimizer(BoxOptimizer):
 
     def _maximize(self, gp: GaussianProcess) -> np.ndarray:
         """argmax of UCB under ``gp``: ``restarts`` uniform starts plus the incumbent, batched."""
-        starts = self._rng.random((self.restarts, self.dim))
-        best = self._best_unit()
-        if best is not None:
-            starts = np.vstack([starts, best])
         beta = self.beta
 
         def acq(u: np.ndarray, order: int) -> Any:
             return ucb(gp, u, beta, order=order, exact_hessian=False)
 
+        if self.constraints is not None:
+            return self._maximize_constrained(acq, self._best_unit())
+        starts = self._rng.random((self.restarts, self.dim))
+        best = self._best_unit()
+        if best is not None:
+            starts = np.vstack([starts, best])
         res = maximize_box(acq, starts, maxiter=self.acq_maxiter)
         i = int(np.argmax(res.value))
         self.last_ask_info["acquisition"] = {
@@ -228,6 +252,44 @@ class BayesianOptimizer(BoxOptimizer):
             "converged": int(res.converged.sum()),
         }
         return res.x[i].copy()
+
+    def _unit_constraints(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """g and its Jacobian w.r.t. the unit coordinates at the rows of U (m, d)."""
+        g, dg = self.constraints.evaluate(self._from_unit(U))
+        return g, dg * self._width
+
+    def _maximize_constrained(self, acq: Any, best: np.ndarray | None) -> np.ndarray:
+        """argmax of UCB subject to the constraints, from sampled starts (+ the incumbent).
+
+        The ``restarts`` starts come from the sampler (replacing the uniform draws); the
+        incumbent joins them when it is feasible.  See :func:`maximize_constrained` for the
+        solve and the fallback rule; the result is re-checked here.
+        """
+        starts = self._to_unit(self.constraints.draw(self._rng, self.restarts, self.bounds))
+        if best is not None and self.constraints.feasible(self._from_unit(best[None, :]))[0]:
+            starts = np.vstack([starts, best])
+        if starts.shape[0] == 0:
+            raise ValueError(
+                f"{self.constraints.name}: sample(rng, {self.restarts}) returned no point and "
+                "no feasible point has been told: no feasible start for the acquisition"
+            )
+        starts = np.clip(starts, 0.0, 1.0)
+        res = maximize_constrained(
+            lambda u, order: acq(u, order), self._unit_constraints, starts, polish=self.polish
+        )
+        u = np.clip(res.x, 0.0, 1.0)
+        if not self.constraints.feasible(self._from_unit(u[None, :]))[0]:  # pragma: no cover
+            raise RuntimeError(f"{self.constraints.name}: internal error, infeasible proposal")
+        self.last_ask_info["acquisition"] = {
+            "value": float(res.value),
+            "n_evals": int(res.n_evals),
+            "rounds": int(res.n_rounds),
+            "source": res.source,
+            "n_starts": int(starts.shape[0]),
+            "n_polished": int(res.n_polished),
+            "n_infeasible_ends": int(res.n_infeasible_ends),
+        }
+        return u
 
     def _best_unit(self) -> np.ndarray | None:
         x = self.best_x
@@ -250,12 +312,20 @@ class BayesianOptimizer(BoxOptimizer):
             step_scale=float(self.gp.step_scale_),
             gp_cache_rows=self.gp.cache_size_,
         )
+        if self.constraints is not None:
+            st.update(constraints=self.constraints.name, polish=self.polish)
         return st
 
     @classmethod
-    def from_state(cls, state: dict) -> BayesianOptimizer:
-        """Rebuild an optimiser from :meth:`state`; its subsequent asks are bit-identical."""
-        cls._check_state(state)
+    def from_state(
+        cls, state: dict, constraints: Constraints | None = None
+    ) -> BayesianOptimizer:
+        """Rebuild an optimiser from :meth:`state`; its subsequent asks are bit-identical.
+
+        A state made with constraints needs the same constraints again (checked by name; the
+        callbacks themselves cannot be stored), one made without refuses them.
+        """
+        cls._check_state(state, constraints)
         opt = cls(
             state["bounds"],
             seed=state["seed"],
@@ -267,6 +337,8 @@ class BayesianOptimizer(BoxOptimizer):
             refit_maxfun=state["refit_maxfun"],
             acq_maxiter=state["acq_maxiter"],
             blas_threads=state["blas_threads"],
+            constraints=constraints,
+            polish=state.get("polish", 6),
         )
         opt._restore_base(state)
         if state["theta"] is not None:

@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from optim.constraints import Constraints
+
 __all__ = ["RandomSearch", "BoxOptimizer"]
 
 STATE_VERSION = 1
@@ -47,6 +49,20 @@ def validate_seed(seed: Any) -> int:
     return int(seed)
 
 
+def validate_constraints(constraints: Any) -> Constraints | None:
+    """None or an :class:`optim.Constraints`, else ValueError."""
+    if constraints is None or isinstance(constraints, Constraints):
+        return constraints
+    raise ValueError(
+        "constraints must be an optim.Constraints(fun, sample) or None, got "
+        f"{type(constraints).__name__}"
+    )
+
+
+#: calls of the sampler an ask makes before giving up on finding a feasible point
+SAMPLE_ATTEMPTS = 10
+
+
 def _encode_float(v: float) -> float | str:
     """JSON has no NaN/inf: non-finite values become strings (finite floats round-trip exactly)."""
     return float(v) if math.isfinite(v) else repr(float(v))
@@ -70,6 +86,26 @@ class BoxOptimizer:
         d = self.bounds.shape[0]
         self._X = np.empty((0, d))
         self._y = np.empty(0)
+        self.constraints: Constraints | None = None
+
+    def _feasible_draw(self, n: int) -> np.ndarray:
+        """n feasible points (n, d) from the constraints' sampler, original coordinates.
+
+        Calls ``sample(rng, still missing)`` until n rows are found, at most SAMPLE_ATTEMPTS
+        times (the rows are checked by :meth:`Constraints.draw`); ValueError if it falls short.
+        """
+        got: list[np.ndarray] = []
+        count = 0
+        for _ in range(SAMPLE_ATTEMPTS):
+            rows = self.constraints.draw(self._rng, n - count, self.bounds)
+            got.append(rows)
+            count += rows.shape[0]
+            if count >= n:
+                return np.vstack(got)
+        raise ValueError(
+            f"{self.constraints.name}: the sampler found only {count} of {n} feasible points in "
+            f"{SAMPLE_ATTEMPTS} calls"
+        )
 
     # ------------------------------------------------------------------ history
     @property
@@ -183,7 +219,7 @@ class BoxOptimizer:
         self._rng.bit_generator.state = state["rng"]
 
     @classmethod
-    def _check_state(cls, state: dict) -> None:
+    def _check_state(cls, state: dict, constraints: Constraints | None = None) -> None:
         if not isinstance(state, dict) or state.get("kind") != cls.kind:
             raise ValueError(f"state must be a dict produced by {cls.kind}.state()")
         if state.get("version") != STATE_VERSION:
@@ -191,10 +227,21 @@ class BoxOptimizer:
                 f"state version {state.get('version')!r} is not supported "
                 f"(expected {STATE_VERSION})"
             )
+        validate_constraints(constraints)
+        recorded = state.get("constraints")
+        given = None if constraints is None else constraints.name
+        if recorded != given:
+            raise ValueError(
+                f"state was made with constraints {recorded!r} but from_state was given "
+                f"{given!r}; pass the same optim.Constraints (matched by name)"
+            )
 
     def state(self) -> dict:
         """JSON-serialisable snapshot; ``from_state`` resumes it exactly (RNG state included)."""
-        return self._base_state()
+        st = self._base_state()
+        if self.constraints is not None:
+            st["constraints"] = self.constraints.name
+        return st
 
 
 class RandomSearch(BoxOptimizer):
@@ -202,25 +249,43 @@ class RandomSearch(BoxOptimizer):
 
     Each ``ask`` draws one point uniformly from the box with the seeded generator, independent of
     the told values; ``ask_batch(q)`` draws q points exactly as q calls of ``ask`` would.
+
+    With ``constraints`` (:class:`optim.Constraints`) the points come from its feasible sampler
+    instead: ``ask()`` is ``sample(rng, 1)``, ``ask_batch(q)`` one ``sample(rng, q)`` call (topped
+    up by further calls if it returns fewer rows), every row checked to be feasible.  Then
+    ``ask_batch(q)`` equals q ``ask()`` calls only if the sampler draws row by row.
     """
 
     kind = "RandomSearch"
 
+    def __init__(
+        self, bounds: Any, seed: int = 0, *, constraints: Constraints | None = None
+    ) -> None:
+        super().__init__(bounds, seed)
+        self.constraints = validate_constraints(constraints)
+
     def ask(self) -> np.ndarray:
-        """Next point (d,): uniform in the box."""
+        """Next point (d,): uniform in the box (or from the constraints' sampler)."""
+        if self.constraints is not None:
+            return self._feasible_draw(1)[0]
         return self._from_unit(self._rng.random(self.dim))
 
     def ask_batch(self, q: int) -> np.ndarray:
-        """q points (q, d), identical to q successive ``ask`` calls."""
+        """q points (q, d), identical to q successive ``ask`` calls (unconstrained)."""
         q = _validate_q(q)
+        if self.constraints is not None:
+            return self._feasible_draw(q)
         # one (q, d) draw consumes the generator exactly as q draws of d values do
         return self._from_unit(self._rng.random((q, self.dim)))
 
     @classmethod
-    def from_state(cls, state: dict) -> RandomSearch:
-        """Rebuild an optimiser from ``state()``; subsequent asks are bit-identical."""
-        cls._check_state(state)
-        opt = cls(state["bounds"], seed=state["seed"])
+    def from_state(cls, state: dict, constraints: Constraints | None = None) -> RandomSearch:
+        """Rebuild an optimiser from ``state()``; subsequent asks are bit-identical.
+
+        A state made with constraints needs the same constraints (checked by name).
+        """
+        cls._check_state(state, constraints)
+        opt = cls(state["bounds"], seed=state["seed"], constraints=constraints)
         opt._restore_base(state)
         return opt
 

@@ -335,13 +335,26 @@ def maximize_constrained(
     best = (float(values[best_i]), starts[best_i].copy(), "start")
     if order.size == 0:
         return ConstrainedMaxResult(best[1], best[0], "start", 0, 0, 0, 0)
+    # SLSQP's quasi-Newton model starts from the identity: scale the objective so that its
+    # curvature at the polished starts is about 1, else the first steps are far too long/short
+    hess = np.asarray(fun(starts[order], 2)[2], dtype=float)
+    scale = float(np.median(np.abs(np.linalg.eigvalsh(0.5 * (hess + hess.transpose(0, 2, 1))))
+                            .max(axis=1)))
+    scale = scale if np.isfinite(scale) and scale > 0.0 else 1.0
+
+    def scaled(U: np.ndarray, o: int) -> tuple[np.ndarray, ...]:
+        return tuple(np.asarray(v, dtype=float) / scale for v in fun(U, o))
+
     kernel = _slsqp_kernel()
     if kernel is not None:
         ends, end_vals, rounds, n_evals = _slsqp_lockstep(
-            kernel, fun, con, starts[order], maxiter, ftol
+            kernel, scaled, con, starts[order], maxiter, ftol
         )
     else:  # pragma: no cover - exercised only on a scipy without the kernel
-        ends, end_vals, rounds, n_evals = _slsqp_sequential(fun, con, starts[order], maxiter, ftol)
+        ends, end_vals, rounds, n_evals = _slsqp_sequential(
+            scaled, con, starts[order], maxiter, ftol
+        )
+    end_vals = end_vals * scale
     g = con(ends)[0]
     ok = np.all(g <= 0.0, axis=1)
     n_bad = int((~ok).sum())

@@ -129,7 +129,7 @@ class BayesianOptimizer(BoxOptimizer):
         acq_maxiter: int = 12,
         blas_threads: int | None = 1,
         constraints: Constraints | None = None,
-        polish: int = 6,
+        polish: int = 4,
     ) -> None:
         super().__init__(bounds, seed)
         self.constraints = validate_constraints(constraints)
@@ -338,7 +338,7 @@ class BayesianOptimizer(BoxOptimizer):
             acq_maxiter=state["acq_maxiter"],
             blas_threads=state["blas_threads"],
             constraints=constraints,
-            polish=state.get("polish", 6),
+            polish=state.get("polish", 4),
         )
         opt._restore_base(state)
         if state["theta"] is not None:

@@ -1,0 +1,391 @@
+"""optim known constraints: Constraints, band / band_sampler, constrained BO and random search.
+
+Benchmark: Hartmann-6 on the curved band |h(x)| <= 0.05 around the 5-D manifold
+h(x) = x6 - 0.25 - 0.5 ||x[:5] - 0.5||^2 = 0 (the unconstrained minimum, -3.32 at x6 = 0.66, lies
+off the band, h = +0.26 there).  The band's minimum, F_BAND at X_BAND, was found once by
+scipy SLSQP (ftol 1e-14, analytic gradients) from the 300 best of 20000 band samples
+(band_sampler, rng seed 12345); ``test_band_optimum_recomputed`` (slow) repeats that search.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from optim import BayesianOptimizer, Constraints, RandomSearch
+from optim.acquisition import maximize_constrained
+from optim.constraints import band, band_sampler
+from optim.test_functions import hartmann6
+
+UNIT6 = [[0.0, 1.0]] * 6
+TOL = 0.05
+F_BAND = -2.728641525056738
+X_BAND = np.array([0.10973887, 0.0244389, 0.48271345, 0.24589162, 0.30213928, 0.54124044])
+
+
+@pytest.fixture(autouse=True)
+def _one_blas_thread():
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        yield
+
+
+def h_curved(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """h(x) = x6 - 0.25 - 0.5 ||x[:5] - 0.5||^2 and its gradient, rows of X (m, 6)."""
+    r = X[:, :5] - 0.5
+    v = X[:, 5] - 0.25 - 0.5 * (r**2).sum(axis=1)
+    J = np.empty_like(X)
+    J[:, :5] = -r
+    J[:, 5] = 1.0
+    return v, J
+
+
+def band6(name: str = "band") -> Constraints:
+    return band(h_curved, UNIT6, TOL, name=name)
+
+
+def _run(opt, n: int) -> np.ndarray:
+    asked = []
+    for _ in range(n):
+        x = opt.ask()
+        asked.append(x)
+        opt.tell(x, hartmann6(x))
+    return np.array(asked)
+
+
+# ---------------------------------------------------------------- the benchmark itself
+def test_band_optimum_is_feasible_and_below_dense_sampling():
+    c = band6()
+    x = X_BAND[None, :]
+    # stored to 8 digits: feasible to 1e-8 (the optimum lies on the band's edge, h = +tol)
+    assert c.values(x)[0, 0] <= 1e-8
+    assert abs(abs(h_curved(x)[0][0]) - TOL) < 1e-7
+    assert hartmann6(X_BAND) == pytest.approx(F_BAND, abs=1e-7)
+    S = c.sample(np.random.default_rng(7), 5000)
+    assert S.shape == (5000, 6) and c.feasible(S).all()
+    assert hartmann6(S).min() > F_BAND + 0.1  # measured: 0.185 above; no sample beats it
+    assert F_BAND > -3.32237 + 0.5  # and the constraint is active
+
+
+@pytest.mark.slow
+def test_band_optimum_recomputed():
+    from scipy.optimize import minimize
+
+    c = band6()
+    S = c.sample(np.random.default_rng(12345), 20000)
+    cons = {
+        "type": "ineq",
+        "fun": lambda x: -c.values(x[None])[0],
+        "jac": lambda x: -c.evaluate(x[None])[1][0],
+    }
+    best = np.inf
+    for x0 in S[np.argsort(hartmann6(S))[:300]]:
+        r = minimize(hartmann6, x0, method="SLSQP", bounds=UNIT6, constraints=[cons],
+                     options={"ftol": 1e-14, "maxiter": 500})
+        if c.values(r.x[None])[0, 0] <= 1e-9:
+            best = min(best, r.fun)
+    assert best == pytest.approx(F_BAND, abs=1e-6)
+
+
+# ---------------------------------------------------------------- feasibility of every ask
+def test_every_bo_ask_is_feasible_initial_design_and_batches():
+    c = band6()
+    bo = BayesianOptimizer(UNIT6, seed=1, n_init=6, constraints=c)
+    design = bo.ask_batch(6)  # the initial design, one sampler call
+    assert design.shape == (6, 6) and c.feasible(design).all()
+    bo.tell(design, hartmann6(design))
+    asked = _run(bo, 12)
+    assert c.feasible(asked).all()
+    assert bo.last_ask_info["acquisition"]["source"] in ("polished", "restored", "start")
+    for lie in ("max", "believer"):
+        batch = bo.ask_batch(3, lie=lie)
+        assert c.feasible(batch).all()
+    # every asked point inside the box as well
+    assert np.all((asked >= 0.0) & (asked <= 1.0))
+
+
+def test_every_random_search_ask_is_feasible():
+    c = band6()
+    rs = RandomSearch(UNIT6, seed=2, constraints=c)
+    single = np.array([rs.ask() for _ in range(20)])
+    batch = rs.ask_batch(50)
+    assert batch.shape == (50, 6)
+    assert c.feasible(single).all() and c.feasible(batch).all()
+    # the points cover the band: both of its sides and a wide range of the manifold
+    hv = h_curved(batch)[0]
+    assert hv.min() < -0.5 * TOL and hv.max() > 0.5 * TOL
+    assert np.ptp(batch[:, 0]) > 0.8
+
+
+def test_bo_never_asks_where_the_constraint_cannot_be_evaluated():
+    base = band6()
+
+    def fun(X):
+        g, dg = base.fun(X)
+        g = np.where(X[:, :1] > 0.5, np.nan, g)  # x1 > 0.5: "cannot evaluate"
+        return g, dg
+
+    def sample(rng, n):
+        X = base.sample(rng, 3 * n)
+        return X[X[:, 0] <= 0.5][:n]
+
+    c = Constraints(fun, sample, name="half")
+    assert not c.feasible(np.full((1, 6), 0.7))[0]
+    assert c.violation(np.full((1, 6), 0.7))[0] == np.inf
+    bo = BayesianOptimizer(UNIT6, seed=0, n_init=5, constraints=c)
+    asked = _run(bo, 15)
+    assert np.all(asked[:, 0] <= 0.5) and c.feasible(asked).all()
+
+
+# ---------------------------------------------------------------- optimisation quality
+def test_bo_beats_random_search_on_the_band():
+    """40 evaluations (10 initial + 30 BO), seeds 0-3, the same feasible set and sampler.
+
+    Measured gaps to F_BAND: BO 0.17, 1.09, 0.006, 1.10 (two seeds stop in a local minimum with
+    the paper's beta = 0.01), random search 1.95, 1.52, 0.99, 1.71.
+    """
+    gaps_bo, gaps_rs = [], []
+    for seed in range(4):
+        bo = BayesianOptimizer(UNIT6, seed=seed, constraints=band6())
+        rs = RandomSearch(UNIT6, seed=seed, constraints=band6())
+        _run(bo, 40)
+        _run(rs, 40)
+        assert bo.best_y >= F_BAND - 1e-9 and rs.best_y >= F_BAND - 1e-9
+        gaps_bo.append(bo.best_y - F_BAND)
+        gaps_rs.append(rs.best_y - F_BAND)
+    gaps_bo, gaps_rs = np.array(gaps_bo), np.array(gaps_rs)
+    assert np.all(gaps_bo < gaps_rs - 0.2)
+    assert gaps_bo.mean() < 0.6 * gaps_rs.mean()
+    assert np.sum(gaps_bo < 0.2) >= 2
+
+
+@pytest.mark.slow
+def test_bo_finds_the_band_optimum_in_most_runs():
+    """60 evaluations, seeds 0-5: within 0.02 of F_BAND in at least 4 runs (measured: 4 of 6,
+    the other two in a local minimum 1.09 above)."""
+    gaps = []
+    for seed in range(6):
+        bo = BayesianOptimizer(UNIT6, seed=seed, constraints=band6())
+        _run(bo, 60)
+        gaps.append(bo.best_y - F_BAND)
+    assert np.sum(np.array(gaps) < 0.02) >= 4
+
+
+def test_constrained_acquisition_maximiser_on_a_known_problem():
+    """max u0 + u1 subject to u0^2 + u1^2 <= 0.5 (a disc) in the unit square: (0.5, 0.5)."""
+
+    def fun(U, order):
+        d = U.shape[1]
+        val = U[:, 0] + U[:, 1]
+        grad = np.zeros_like(U)
+        grad[:, :2] = 1.0
+        if order == 0:
+            return val
+        if order == 1:
+            return val, grad
+        return val, grad, np.zeros((U.shape[0], d, d))
+
+    def con(U):
+        g = (U[:, 0] ** 2 + U[:, 1] ** 2 - 0.5)[:, None]
+        dg = np.zeros((U.shape[0], 1, U.shape[1]))
+        dg[:, 0, 0], dg[:, 0, 1] = 2 * U[:, 0], 2 * U[:, 1]
+        return g, dg
+
+    starts = np.random.default_rng(0).random((10, 3)) * 0.5
+    res = maximize_constrained(fun, con, starts, polish=3)
+    assert con(res.x[None])[0][0, 0] <= 0.0
+    assert res.value == pytest.approx(1.0, abs=1e-6)
+    np.testing.assert_allclose(res.x[:2], [0.5, 0.5], atol=1e-4)
+    assert res.source in ("polished", "restored")
+
+
+def test_fallback_to_the_best_start_when_no_end_point_is_feasible():
+    """A feasible set of isolated points (the starts): every polished end is infeasible, the
+    pull-back ends on the start itself, and the best start by acquisition value is returned."""
+    starts = np.random.default_rng(1).random((8, 2))
+
+    def fun(U, order):
+        val = -((U - 0.9) ** 2).sum(axis=1)
+        grad = -2.0 * (U - 0.9)
+        if order == 0:
+            return val
+        if order == 1:
+            return val, grad
+        return val, grad, np.broadcast_to(-2.0 * np.eye(2), (U.shape[0], 2, 2))
+
+    def con(U):  # feasible only exactly at a start
+        d2 = ((U[:, None, :] - starts[None, :, :]) ** 2).sum(axis=2)
+        i = np.argmin(d2, axis=1)
+        g = d2[np.arange(U.shape[0]), i][:, None]
+        dg = (2.0 * (U - starts[i]))[:, None, :]
+        return g, dg
+
+    res = maximize_constrained(fun, con, starts, polish=4)
+    best = int(np.argmax(fun(starts, 0)))
+    np.testing.assert_array_equal(res.x, starts[best])
+    assert res.n_infeasible_ends >= 1 and res.source == "start"
+
+
+# ---------------------------------------------------------------- determinism and resume
+def test_same_seed_same_asks_bit_for_bit():
+    a = _run(BayesianOptimizer(UNIT6, seed=5, constraints=band6()), 16)
+    b = _run(BayesianOptimizer(UNIT6, seed=5, constraints=band6()), 16)
+    np.testing.assert_array_equal(a, b)
+    c = _run(BayesianOptimizer(UNIT6, seed=6, constraints=band6()), 12)
+    assert not np.array_equal(a[:12], c)
+    ra = RandomSearch(UNIT6, seed=3, constraints=band6()).ask_batch(20)
+    rb = RandomSearch(UNIT6, seed=3, constraints=band6()).ask_batch(20)
+    np.testing.assert_array_equal(ra, rb)
+
+
+@pytest.mark.parametrize("n_before", [4, 14])  # inside the initial design; in the BO phase
+def test_state_round_trip_continues_bit_identically(n_before):
+    bo = BayesianOptimizer(UNIT6, seed=2, constraints=band6())
+    _run(bo, n_before)
+    state = json.loads(json.dumps(bo.state()))
+    assert state["constraints"] == "band" and state["polish"] == 4
+    resumed = BayesianOptimizer.from_state(state, constraints=band6())
+    np.testing.assert_array_equal(_run(bo, 5), _run(resumed, 5))
+    rs = RandomSearch(UNIT6, seed=2, constraints=band6())
+    _run(rs, 3)
+    rs2 = RandomSearch.from_state(json.loads(json.dumps(rs.state())), constraints=band6())
+    np.testing.assert_array_equal(rs.ask_batch(4), rs2.ask_batch(4))
+
+
+def test_from_state_refuses_mixing_constrained_and_unconstrained():
+    bo = BayesianOptimizer(UNIT6, seed=0, constraints=band6())
+    plain = BayesianOptimizer(UNIT6, seed=0)
+    with pytest.raises(ValueError, match="made with constraints 'band'"):
+        BayesianOptimizer.from_state(bo.state())
+    with pytest.raises(ValueError, match="given 'other'"):
+        BayesianOptimizer.from_state(bo.state(), constraints=band6("other"))
+    with pytest.raises(ValueError, match="made with constraints None"):
+        BayesianOptimizer.from_state(plain.state(), constraints=band6())
+    with pytest.raises(ValueError, match="made with constraints 'band'"):
+        RandomSearch.from_state(RandomSearch(UNIT6, constraints=band6()).state())
+
+
+def test_unconstrained_behaviour_unchanged():
+    """constraints=None is the default optimiser: same asks, same state keys as before."""
+    a = _run(BayesianOptimizer(UNIT6, seed=4), 14)
+    opt = BayesianOptimizer(UNIT6, seed=4, constraints=None)
+    b = _run(opt, 14)
+    np.testing.assert_array_equal(a, b)
+    assert "constraints" not in opt.state() and "polish" not in opt.state()
+    rs = RandomSearch(UNIT6, seed=4, constraints=None)
+    np.testing.assert_array_equal(rs.ask_batch(3), RandomSearch(UNIT6, seed=4).ask_batch(3))
+    assert "constraints" not in rs.state()
+
+
+# ---------------------------------------------------------------- band helpers
+def test_band_sampler_vector_valued_h_and_determinism():
+    """||h|| <= tol for h: R^3 -> R^2 (a curve in the unit cube), Gauss-Newton projection."""
+
+    def h2(X):
+        v = np.stack([X[:, 1] - X[:, 0] ** 2, X[:, 2] - 0.5], axis=1)
+        J = np.zeros((X.shape[0], 2, 3))
+        J[:, 0, 0], J[:, 0, 1], J[:, 1, 2] = -2 * X[:, 0], 1.0, 1.0
+        return v, J
+
+    bounds = [[0.0, 1.0]] * 3
+    c = band(h2, bounds, 0.02, name="curve")
+    X = c.sample(np.random.default_rng(0), 200)
+    assert X.shape == (200, 3) and c.feasible(X).all()
+    assert np.linalg.norm(h2(X)[0], axis=1).max() <= 0.02
+    np.testing.assert_array_equal(X, c.sample(np.random.default_rng(0), 200))
+    s = band_sampler(h2, bounds, 0.02)
+    np.testing.assert_array_equal(s(np.random.default_rng(0), 200), X)
+    # g is differentiable: its Jacobian matches finite differences
+    x = X[:5]
+    g, dg = c.evaluate(x)
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = 1e-6
+        fd = (c.values(x + e) - c.values(x - e)) / 2e-6
+        np.testing.assert_allclose(fd, dg[:, :, j], rtol=1e-5, atol=1e-8)
+
+
+def test_band_sampler_may_return_fewer_points():
+    # an impossible band (h = 2 has no solution in the box): nothing is found, the BO says so
+    s = band_sampler(lambda X: (X[:, 0] - 2.0, np.tile([1.0, 0.0], (len(X), 1))),
+                     [[0.0, 1.0]] * 2, 0.1, rounds=2)
+    assert s(np.random.default_rng(0), 5).shape == (0, 2)
+    c = band(lambda X: (X[:, 0] - 2.0, np.tile([1.0, 0.0], (len(X), 1))),
+             [[0.0, 1.0]] * 2, 0.1, rounds=2)
+    with pytest.raises(ValueError, match="found only 0 of 1 feasible points"):
+        RandomSearch([[0.0, 1.0]] * 2, constraints=c).ask()
+    with pytest.raises(ValueError, match="found only 0 of 10"):
+        BayesianOptimizer([[0.0, 1.0]] * 2, constraints=c).ask_batch(10)
+
+
+# ---------------------------------------------------------------- validation
+def _good_fun(X):
+    return band6().fun(X)
+
+
+def _good_sample(rng, n):
+    return band6().sample(rng, n)
+
+
+def test_constraints_refuse_non_callables():
+    with pytest.raises(ValueError, match="fun must be callable"):
+        Constraints(np.zeros(3), _good_sample)
+    with pytest.raises(ValueError, match="sample must be callable"):
+        Constraints(_good_fun, "uniform")
+    with pytest.raises(ValueError, match="name must be a non-empty string"):
+        Constraints(_good_fun, _good_sample, name="")
+    with pytest.raises(ValueError, match="optim.Constraints"):
+        BayesianOptimizer(UNIT6, constraints=(_good_fun, _good_sample))
+    with pytest.raises(ValueError, match="optim.Constraints"):
+        RandomSearch(UNIT6, constraints=_good_fun)
+    with pytest.raises(ValueError, match="polish"):
+        BayesianOptimizer(UNIT6, constraints=band6(), polish=0)
+
+
+@pytest.mark.parametrize(
+    "fun, match",
+    [
+        (lambda X: np.zeros((len(X), 1)), r"pair \(g, dg\)"),
+        (lambda X: (np.zeros(len(X)), np.zeros((len(X), 1, 6))), r"g of shape \(m, k\)"),
+        (lambda X: (np.zeros((len(X) + 1, 1)), np.zeros((len(X), 1, 6))), r"g of shape"),
+        (lambda X: (np.zeros((len(X), 1)), np.zeros((len(X), 6))), r"dg of shape \(m, k, d\)"),
+        (lambda X: (np.zeros((len(X), 2)), np.zeros((len(X), 1, 6))), r"dg of shape"),
+        (lambda X: (["a"] * len(X), None), "numeric arrays"),
+    ],
+)
+def test_bad_constraint_function_output_is_refused(fun, match):
+    c = Constraints(fun, _good_sample, name="bad")
+    with pytest.raises(ValueError, match=match):
+        c.evaluate(np.full((3, 6), 0.5))
+    with pytest.raises(ValueError, match=match):
+        RandomSearch(UNIT6, constraints=Constraints(fun, _good_sample, name="bad")).ask()
+
+
+@pytest.mark.parametrize(
+    "sample, match",
+    [
+        (lambda rng, n: rng.random((n, 5)), r"shape \(n', 6\)"),
+        (lambda rng, n: rng.random(6), r"shape \(n', 6\)"),
+        (lambda rng, n: _good_sample(rng, n + 2), r"n' <= "),
+        (lambda rng, n: _good_sample(rng, n) + 2.0, "outside the box"),
+        (lambda rng, n: np.full((n, 6), np.nan), "non-finite"),
+        (lambda rng, n: rng.random((n, 6)), "infeasible points"),
+        (lambda rng, n: "no", "numeric array"),
+    ],
+)
+def test_bad_sampler_output_is_refused(sample, match):
+    for opt in (
+        RandomSearch(UNIT6, constraints=Constraints(_good_fun, sample)),
+        BayesianOptimizer(UNIT6, constraints=Constraints(_good_fun, sample)),
+    ):
+        with pytest.raises(ValueError, match=match):
+            opt.ask()
+
+
+def test_band_refuses_bad_tolerance():
+    for tol in (0.0, -1.0, np.nan, np.inf):
+        with pytest.raises(ValueError, match="tol must be a finite number > 0"):
+            band(h_curved, UNIT6, tol)

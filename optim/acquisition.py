@@ -437,23 +437,25 @@ def _slsqp_lockstep(
     active = list(range(p))
     rounds = 0
     while active:
-        rounds += 1
         need = []
         for i in active:
             r = runs[i]
-            kernel(r["state"], r["f"], r["grad"], r["C"], r["d"], r["x"], r["mult"], xl, xu,
-                   r["buffer"], r["indices"])
-            mode = r["state"]["mode"]
-            if mode == 1:
-                need.append(i)
-            elif mode == -1:
-                cx, cg, cC = r["cache"]
-                if np.array_equal(cx, np.clip(r["x"], 0.0, 1.0)):
-                    r["grad"], r["C"] = cg.copy(), np.array(cC, order="F")
-                else:
+            while True:  # until this instance needs a new evaluation or has finished
+                kernel(r["state"], r["f"], r["grad"], r["C"], r["d"], r["x"], r["mult"], xl, xu,
+                       r["buffer"], r["indices"])
+                mode = r["state"]["mode"]
+                if mode == -1:
+                    cx, cg, cC = r["cache"]
+                    if np.array_equal(cx, np.clip(r["x"], 0.0, 1.0)):
+                        # the gradient at the point just evaluated: computed with its value
+                        r["grad"], r["C"] = cg.copy(), np.array(cC, order="F")
+                        continue
+                if abs(mode) == 1:
                     need.append(i)
-        active = [i for i in active if abs(runs[i]["state"]["mode"]) == 1]
+                break
+        active = need
         if need:
+            rounds += 1
             U = np.clip(np.array([runs[i]["x"] for i in need]), 0.0, 1.0)
             a, da = fun(U, 1)
             g, dg = _finite_constraints(*con(U))

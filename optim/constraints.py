@@ -234,7 +234,12 @@ def band_sampler(
                 if Y.shape[0] == 0:
                     break
                 vy, Jy = _h_eval(h, Y)
-                Y = Y - np.einsum("mdp,mp->md", np.linalg.pinv(Jy), vy - t)
+                r = vy - t
+                if r.shape[1] == 1:  # J^+ = J^T / |J|^2 for one equation: no SVD needed
+                    jj = np.einsum("mpd,mpd->m", Jy, Jy)
+                    Y = Y - Jy[:, 0, :] * (r[:, 0] / np.where(jj > 0.0, jj, np.inf))[:, None]
+                else:
+                    Y = Y - np.einsum("mdp,mp->md", np.linalg.pinv(Jy), r)
             X = X.copy()
             X[move] = Y
             inside = np.all((X >= bounds[:, 0]) & (X <= bounds[:, 1]), axis=1)

@@ -31,3 +31,25 @@ def hartmann6(x) -> np.ndarray | float:
     inner = np.einsum("kj,ikj->ik", _A, (rows[:, None, :] - _P) ** 2)
     values = -(np.exp(-inner) @ _ALPHA)
     return float(values[0]) if x.ndim == 1 else values
+
+
+# A constrained benchmark: Hartmann-6 on the curved band |h(x)| <= 0.05 around the 5-D manifold
+# h(x) = x6 - 0.25 - 0.5 ||x[:5] - 0.5||^2 = 0 (the unconstrained minimum lies off it, h = +0.26).
+# The band's minimum was found by scipy SLSQP (ftol 1e-14) from the 300 best of 20000 band samples
+# (optim.constraints.band_sampler, seed 12345); tests/test_optim_constraints.py repeats the search.
+HARTMANN6_BAND_TOL = 0.05
+HARTMANN6_BAND_MIN = -2.728641525056738
+HARTMANN6_BAND_ARGMIN = np.array(
+    [0.10973887, 0.0244389, 0.48271345, 0.24589162, 0.30213928, 0.54124044]
+)
+
+
+def hartmann6_band_h(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """h(x) = x6 - 0.25 - 0.5 ||x[:5] - 0.5||^2 and its gradient at the rows of X (m, 6)."""
+    X = np.asarray(X, dtype=float)
+    r = X[:, :5] - 0.5
+    v = X[:, 5] - 0.25 - 0.5 * (r**2).sum(axis=1)
+    J = np.empty_like(X)
+    J[:, :5] = -r
+    J[:, 5] = 1.0
+    return v, J

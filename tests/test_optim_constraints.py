@@ -2,9 +2,9 @@
 
 Benchmark: Hartmann-6 on the curved band |h(x)| <= 0.05 around the 5-D manifold
 h(x) = x6 - 0.25 - 0.5 ||x[:5] - 0.5||^2 = 0 (the unconstrained minimum, -3.32 at x6 = 0.66, lies
-off the band, h = +0.26 there).  The band's minimum, F_BAND at X_BAND, was found once by
-scipy SLSQP (ftol 1e-14, analytic gradients) from the 300 best of 20000 band samples
-(band_sampler, rng seed 12345); ``test_band_optimum_recomputed`` (slow) repeats that search.
+off the band, h = +0.26 there).  The band's minimum, F_BAND at X_BAND (optim.test_functions), was
+found once by scipy SLSQP (ftol 1e-14) from the 300 best of 20000 band samples (band_sampler,
+rng seed 12345); ``test_band_optimum_recomputed`` (slow) repeats that search.
 """
 
 from __future__ import annotations
@@ -17,12 +17,19 @@ import pytest
 from optim import BayesianOptimizer, Constraints, RandomSearch
 from optim.acquisition import maximize_constrained
 from optim.constraints import band, band_sampler
-from optim.test_functions import hartmann6
+from optim.test_functions import (
+    HARTMANN6_BAND_ARGMIN,
+    HARTMANN6_BAND_MIN,
+    HARTMANN6_BAND_TOL,
+    hartmann6,
+    hartmann6_band_h,
+)
 
 UNIT6 = [[0.0, 1.0]] * 6
-TOL = 0.05
-F_BAND = -2.728641525056738
-X_BAND = np.array([0.10973887, 0.0244389, 0.48271345, 0.24589162, 0.30213928, 0.54124044])
+TOL = HARTMANN6_BAND_TOL
+F_BAND = HARTMANN6_BAND_MIN
+X_BAND = HARTMANN6_BAND_ARGMIN
+h_curved = hartmann6_band_h
 
 
 @pytest.fixture(autouse=True)
@@ -31,16 +38,6 @@ def _one_blas_thread():
 
     with threadpool_limits(limits=1):
         yield
-
-
-def h_curved(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """h(x) = x6 - 0.25 - 0.5 ||x[:5] - 0.5||^2 and its gradient, rows of X (m, 6)."""
-    r = X[:, :5] - 0.5
-    v = X[:, 5] - 0.25 - 0.5 * (r**2).sum(axis=1)
-    J = np.empty_like(X)
-    J[:, :5] = -r
-    J[:, 5] = 1.0
-    return v, J
 
 
 def band6(name: str = "band") -> Constraints:

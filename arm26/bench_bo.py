@@ -18,6 +18,14 @@ the timed iterations see n, n+1, ... observations).  The medians are reported wi
 
 Targets (issue 4): at n = 600 at most 50 ms per iteration and at least 50x faster than the
 reference.  ``--check`` exits 1 when a target is missed; ``--quick`` is a small smoke run.
+
+Constrained ask (issue 11, item 5; docs/optim.md "Known constraints"): the same n, data on the
+Hartmann-6 band |h(x)| <= 0.05 around a curved 5-D manifold (optim.test_functions), three
+optimisers asked in turn in the same process on the same data: unconstrained (the baseline of the
+ratios), constrained with the analytic band constraint (~1 us a point), and constrained with that
+constraint padded by a busy wait to ``--pad-us`` (default 20) microseconds a point, the cost
+assumed for the arm's rest-posture constraint.  Target: the padded constrained ask at n = 600 at
+most 60 ms.  ``--no-constrained`` skips this part.
 """
 
 from __future__ import annotations
@@ -45,7 +53,9 @@ from optim.test_functions import hartmann6  # noqa: E402
 
 TARGET_MS_600 = 50.0
 TARGET_RATIO_600 = 50.0
+TARGET_CONSTRAINED_MS_600 = 60.0
 DIM = 6
+
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -73,6 +83,15 @@ def _parser() -> argparse.ArgumentParser:
         "--quick", action="store_true", help="small smoke run: n = 50 100, 3 and 1 timed iterations"
     )
     p.add_argument("--no-ref", action="store_true", help="skip the scikit-learn reference")
+    p.add_argument(
+        "--no-constrained", action="store_true", help="skip the constrained-ask comparison"
+    )
+    p.add_argument(
+        "--pad-us",
+        type=float,
+        default=20.0,
+        help="cost per point of the padded constraint, microseconds (default 20)",
+    )
     p.add_argument("--check", action="store_true", help="exit 1 if a target is missed")
     return p
 
@@ -92,6 +111,57 @@ def _time_optim(X: np.ndarray, y: np.ndarray, iters: int, seed: int) -> list[flo
             times.append(dt)
         opt.tell(x, float(hartmann6(x)))
     return times
+
+
+def _band_constraints(pad_us: float = 0.0) -> object:
+    """The Hartmann-6 band constraint; with ``pad_us`` > 0 each call busy-waits pad_us per row."""
+    from optim import Constraints
+    from optim.constraints import band
+    from optim.test_functions import HARTMANN6_BAND_TOL, hartmann6_band_h
+
+    c = band(hartmann6_band_h, [[0.0, 1.0]] * DIM, HARTMANN6_BAND_TOL)
+    if pad_us <= 0.0:
+        return c
+    calls = {"points": 0}
+
+    def padded(X: np.ndarray) -> tuple:
+        end = time.perf_counter() + 1e-6 * pad_us * X.shape[0]
+        out = c.fun(X)
+        calls["points"] += X.shape[0]
+        while time.perf_counter() < end:
+            pass
+        return out
+
+    return Constraints(padded, c.sample, name="band-padded")
+
+
+def _time_constrained(n: int, iters: int, seed: int, pad_us: float) -> tuple[list, list, list]:
+    """Seconds per ask() at n band observations: unconstrained, constrained, padded constrained.
+
+    The three optimisers see the same data and are asked in turn (one ask each per round, each
+    told its own proposal), so machine load hits all three alike; the first ask is untimed.
+    """
+    from optim import BayesianOptimizer
+
+    band = _band_constraints()
+    X = band.sample(np.random.default_rng(seed), n)
+    y = hartmann6(X)
+    opts = [
+        BayesianOptimizer([[0.0, 1.0]] * DIM, seed=seed, constraints=c)
+        for c in (None, band, _band_constraints(pad_us))
+    ]
+    times: list[list[float]] = [[], [], []]
+    for opt in opts:
+        opt.tell(X, y)
+    for i in range(iters + 1):
+        for k, opt in enumerate(opts):
+            t0 = time.perf_counter()
+            x = opt.ask()
+            dt = time.perf_counter() - t0
+            if i > 0:
+                times[k].append(dt)
+            opt.tell(x, float(hartmann6(x)))
+    return times[0], times[1], times[2]
 
 
 def _reference_gp(kernel: object | None = None) -> object:
@@ -186,7 +256,47 @@ def main(argv: list[str] | None = None) -> int:
             ref_s = "-" if ref is None else f"{ref:.0f}"
             ratio_s = "-" if ratio is None else f"{ratio:.0f}x"
             print(f"{n:>5} {ours:>14.1f} {ref_s:>16} {ratio_s:>8}", flush=True)
-    return _verdict(rows, args.check)
+        crow = None if args.no_constrained else _constrained_table(args)
+    code = _verdict(rows, args.check)
+    if crow is not None:
+        ok = crow <= TARGET_CONSTRAINED_MS_600
+        print(
+            f"target at n=600: constrained ask (padded to {args.pad_us:g} us/point) <= "
+            f"{TARGET_CONSTRAINED_MS_600:.0f} ms: {'met' if ok else 'MISSED'} ({crow:.1f} ms)"
+        )
+        if args.check and not ok:
+            code = 1
+    return code
+
+
+def _constrained_table(args: argparse.Namespace) -> float | None:
+    """Print the constrained-ask table; return the padded median at n = 600 (None if not run)."""
+    print()
+    print(
+        "constrained ask: data on the Hartmann-6 band |h| <= 0.05, medians, ratios against the "
+        "unconstrained ask on the same data (same process, interleaved)"
+    )
+    header = (
+        f"{'n':>5} {'unconstr. ms':>13} {'constr. ms':>11} {'ratio':>6} "
+        f"{'padded ms':>10} {'ratio':>6}"
+    )
+    print(f"(padded: the constraint costs {args.pad_us:g} us a point)")
+    print(header)
+    print("-" * len(header))
+    at600 = None
+    for n in args.n:
+        free, con, pad = (
+            1e3 * statistics.median(t)
+            for t in _time_constrained(n, args.iters, args.seed, args.pad_us)
+        )
+        print(
+            f"{n:>5} {free:>13.1f} {con:>11.1f} {con / free:>5.2f}x {pad:>10.1f} "
+            f"{pad / free:>5.2f}x",
+            flush=True,
+        )
+        if n == 600:
+            at600 = pad
+    return at600
 
 
 def _verdict(rows: list[tuple], check: bool) -> int:

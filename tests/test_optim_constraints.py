@@ -386,3 +386,11 @@ def test_band_refuses_bad_tolerance():
     for tol in (0.0, -1.0, np.nan, np.inf):
         with pytest.raises(ValueError, match="tol must be a finite number > 0"):
             band(h_curved, UNIT6, tol)
+
+
+def test_bench_bo_prints_the_constrained_ask(capsys):
+    from arm26.bench import main
+
+    assert main(["bo", "--n", "15", "--iters", "1", "--no-ref", "--pad-us", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "constrained ask" in out and "padded ms" in out

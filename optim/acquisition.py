@@ -350,7 +350,7 @@ def maximize_constrained(
         ends, end_vals, rounds, n_evals = _slsqp_lockstep(
             kernel, scaled, con, starts[order], maxiter, ftol
         )
-    else:  # pragma: no cover - exercised only on a scipy without the kernel
+    else:  # scipy without the kernel (tested by disabling it)
         ends, end_vals, rounds, n_evals = _slsqp_sequential(
             scaled, con, starts[order], maxiter, ftol
         )
@@ -473,7 +473,7 @@ def _slsqp_lockstep(
 
 def _slsqp_sequential(
     fun: Callable, con: Callable, x0: np.ndarray, maxiter: int, ftol: float
-) -> tuple[np.ndarray, np.ndarray, int, int]:  # pragma: no cover - see _slsqp_kernel
+) -> tuple[np.ndarray, np.ndarray, int, int]:
     """The same solves one after another through the public ``scipy.optimize.minimize``."""
     from scipy.optimize import minimize
 

@@ -394,3 +394,26 @@ def test_bench_bo_prints_the_constrained_ask(capsys):
     assert main(["bo", "--n", "15", "--iters", "1", "--no-ref", "--pad-us", "5"]) == 0
     out = capsys.readouterr().out
     assert "constrained ask" in out and "padded ms" in out
+
+
+def test_sequential_slsqp_path_agrees_with_the_lockstep_one(monkeypatch):
+    """Without scipy's reverse-communication kernel the public minimize(SLSQP) runs the same
+    solves one after another: feasible, and the same maximum to 1e-6."""
+    import optim.acquisition as acquisition
+
+    assert acquisition._slsqp_kernel() is not None  # scipy >= 1.16: the lockstep path is used
+    bo = BayesianOptimizer(UNIT6, seed=0, constraints=band6())
+    _run(bo, 20)
+    gp, _ = bo._fit()
+
+    def acq(u, order):
+        return acquisition.ucb(gp, u, bo.beta, order=order, exact_hessian=False)
+
+    starts = np.vstack([bo._to_unit(band6().sample(np.random.default_rng(3), 30)),
+                        bo._best_unit()])
+    lock = maximize_constrained(acq, bo._unit_constraints, starts)
+    monkeypatch.setattr(acquisition, "_slsqp_kernel", lambda: None)
+    seq = maximize_constrained(acq, bo._unit_constraints, starts)
+    for res in (lock, seq):
+        assert band6().feasible(bo._from_unit(res.x[None, :]))[0]
+    assert seq.value == pytest.approx(lock.value, abs=1e-6)

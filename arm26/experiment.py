@@ -80,7 +80,7 @@ CONSTRAINT_MODES = ("task", "penalty")
 #: Default task tolerance of the "task" mode [m].
 DEFAULT_TOL = 0.005
 #: Default size of the pool of feasible points BO draws its initial design and restarts from.
-DEFAULT_POOL = 128
+DEFAULT_POOL = 64
 #: Relative margin of the failed-episode penalty above the worst valid J_total.
 PENALTY_MARGIN = 0.1
 #: Penalty told for a failed episode before any valid one exists [same units as J_total].
@@ -147,6 +147,9 @@ class RunResult:
         U, J: every episode's stimulation (n, n_muscles) and told J_total (n,), in order.
         status: every episode's trajectory status.
         penalised: which episodes were told the failure penalty.
+        missed: task mode: which episodes did not come to rest where their rest posture was
+            checked (more than tol from it at the end: another basin or a capped creep);
+            they are penalised too.
         best_so_far: running minimum of J (n,).
         best_index, best_u, best_J: the best episode.
         best_terms: its cost terms (:func:`arm26.costs.terms`).
@@ -173,6 +176,7 @@ class RunResult:
     J: np.ndarray
     status: list[str]
     penalised: np.ndarray
+    missed: np.ndarray
     best_so_far: np.ndarray
     best_index: int
     best_u: np.ndarray
@@ -225,6 +229,7 @@ class RunResult:
             "best_so_far": [float(x) for x in self.best_so_far],
             "status_counts": statuses,
             "n_penalised": int(np.sum(self.penalised)),
+            "n_missed": int(np.sum(self.missed)),
             "timings": self.timings,
             "warnings": self.warnings,
         }
@@ -428,10 +433,15 @@ def _evaluate(key: str, traj: Trajectory, task: Task, config: dict, st: _State,
         raw_y = raw
     if math.isfinite(raw) and math.isfinite(raw_y):
         st.penalty.add(raw)
-        st.ypenalty.add(raw_y)
         out.update(J_total=raw, y=raw_y, penalised=False)
+    elif mode == "task":
+        # told +inf: the optimiser's own rule replaces it by a bit worse than the worst value
+        # it holds at every fit (optim.bo.penalised_values), so an early miss is never told a
+        # value that looks good; the summary keeps no "y" for it
+        out.update(J_total=st.penalty.value(), penalised=True, J_raw=raw)
+        out["_told"] = math.inf
     else:
-        out.update(J_total=st.penalty.value(), y=st.ypenalty.value(), penalised=True,
+        out.update(J_total=st.penalty.value(), y=st.penalty.value(), penalised=True,
                    J_raw=raw)
     return out
 
@@ -518,7 +528,6 @@ class _State:
     penalty: _Penalty
     n_done: int
     group: int
-    ypenalty: _Penalty = field(default_factory=lambda: _Penalty())
     tc: Any = None  # the task constraint of a task-mode run (arm26.feasible.TaskConstraint)
     pending: np.ndarray | None = None   # points of a cut-short ask still to simulate
     pending_group: int = -1
@@ -564,6 +573,8 @@ def _next_ask(config: dict, st: _State, remaining: int) -> tuple:
         q = s["chunk"]
     q = max(1, min(q, remaining))
     t0 = time.perf_counter()
+    if st.tc is not None:
+        st.tc.begin_ask()
     pts = st.opt.ask()[None, :] if q == 1 else st.opt.ask_batch(q)
     t_ask = time.perf_counter() - t0
     info: dict[str, Any] = {"state": _ask_state(st.opt)}
@@ -579,9 +590,9 @@ def _episode(key: str, traj: Trajectory, task: Task, config: dict, st: _State, x
     t0 = time.perf_counter()
     fields = _evaluate(key, traj, task, config, st, rest)
     if st.tc is not None:
-        st.tc.add_anchors(x, rest.q)
+        st.tc.add_anchors(x, rest)
     t1 = time.perf_counter()
-    st.opt.tell(x, fields["y"])
+    st.opt.tell(x, fields.pop("_told", fields.get("y")))
     clock.cost += t1 - t0
     clock.optimizer += time.perf_counter() - t1
     return fields
@@ -620,6 +631,13 @@ def _run_loop(model: ArmModel, task: Task, config: dict, writer: RunWriter, st: 
                 return
 
 
+def _told(e: dict) -> float:
+    """What the optimiser was told for a recorded episode (a task-mode penalty: +inf)."""
+    if "y" in e:
+        return float(e["y"])
+    return math.inf if e.get("penalised", False) else float(e["J_total"])
+
+
 def _restore(config: dict, episodes: list[dict], model: ArmModel, task: Task) -> _State:
     """Optimiser and loop state after the recorded episodes (see the module docstring)."""
     tc = _task_constraint(config, model, task)
@@ -631,16 +649,14 @@ def _restore(config: dict, episodes: list[dict], model: ArmModel, task: Task) ->
     for e in episodes:
         if not e.get("penalised", False):
             penalty.add(float(e["J_total"]))
-            st.ypenalty.add(float(e.get("y", e["J_total"])))
         st.best_J = min(st.best_J, float(e["J_total"]))
-    if tc is not None:
-        tc.add_anchors(np.array([e["u"] for e in episodes], dtype=float),
-                       np.array([e["rest_q"] for e in episodes], dtype=float))
+    if tc is not None:  # the anchors an uninterrupted run would hold: the told stimulations
+        tc.add_anchors(np.array([e["u"] for e in episodes], dtype=float))
     lead_i = max(i for i, e in enumerate(episodes) if "state" in e.get("opt", {}))
     lead = episodes[lead_i]["opt"]
     state = dict(lead["state"])
     state["X"] = [list(map(float, e["u"])) for e in episodes]
-    state["y"] = [float(e.get("y", e["J_total"])) for e in episodes]
+    state["y"] = [_told(e) for e in episodes]
     st.opt = type(opt).from_state(state, constraints=opt.constraints)
     st.group = int(lead["group"])
     n_in_group = len(episodes) - lead_i
@@ -713,7 +729,12 @@ def _result(path: Path, config: dict, model: ArmModel, task: Task, n_resumed: in
         raise ValueError(f"{path}: the run holds no episode")
     kept = kept or {}
     J = np.array([float(e["J_total"]) for e in eps])
-    order = _top_distinct([e["u"] for e in eps], J, N_TOP)
+    penalised = np.array([bool(e.get("penalised", False)) for e in eps])
+    # task mode: a penalised episode (failed, or missed the task) never ranks before a valid
+    # one, whatever its recorded penalty (which before the first valid episode is arbitrary)
+    task_mode = (config.get("constraint") or {}).get("mode") == "task"
+    J_rank = np.where(penalised, np.inf, J) if task_mode and not penalised.all() else J
+    order = _top_distinct([e["u"] for e in eps], J_rank, N_TOP)
     top = [(i, float(J[i]), _trajectory(run, i, kept, full=k == 0))
            for k, i in enumerate(order)]
     best = order[0]
@@ -722,8 +743,8 @@ def _result(path: Path, config: dict, model: ArmModel, task: Task, n_resumed: in
         path=path, config=config, model=model, task=task, cost=config["cost"],
         U=np.array([e["u"] for e in eps], dtype=float), J=J,
         status=[str(e.get("status")) for e in eps],
-        penalised=np.array([bool(e.get("penalised", False)) for e in eps]),
-        best_so_far=np.minimum.accumulate(J), best_index=best,
+        penalised=penalised, missed=np.array([bool(e.get("missed", False)) for e in eps]),
+        best_so_far=np.minimum.accumulate(J_rank), best_index=best,
         best_u=np.array(eps[best]["u"], dtype=float), best_J=float(J[best]),
         best_terms=dict(eps[best].get("costs", {})), best_traj=best_traj,
         best_measures=_measures(best_traj, model), top=top, timings=timings,

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from .model import ArmModel
-from .rest import RestPostures, rest_posture, rest_postures
+from .rest import RestPostures, local_rest_hands, rest_posture, rest_postures
 from .tasks import PointToManifold, PointToPoint
 
 __all__ = ["FeasibleSet", "Projection", "TaskConstraint", "feasible_set", "DEFAULT_TOL"]
@@ -38,6 +38,8 @@ __all__ = ["FeasibleSet", "Projection", "TaskConstraint", "feasible_set", "DEFAU
 DEFAULT_TOL = 0.005
 #: A projection meets the target this closely [m].
 PROJECTION_TOL = 1e-6
+#: Latest evaluations of an ask kept as warm starts of the next ones.
+RECENT = 16
 
 
 @dataclass(frozen=True)
@@ -132,7 +134,17 @@ class FeasibleSet:
         return self._constraint_from(R)
 
     def _constraint_from(self, R: RestPostures) -> tuple[np.ndarray, np.ndarray]:
-        c, dc = self._miss(R)
+        return self._constraint_from_hands(R.hand, R.dhand_du, R.ok)
+
+    def _constraint_from_hands(self, hand, dhand, ok) -> tuple[np.ndarray, np.ndarray]:
+        if self.kind == "bar":
+            c = hand[:, :1] - self.target
+            dc = dhand[:, :1, :]
+        else:
+            c = hand - self.target
+            dc = dhand
+        c = np.where(ok[:, None], c, np.nan)
+        dc = np.where(ok[:, None, None], dc, np.nan)
         if self.kind == "bar":
             g = np.concatenate([c - self.tol, -c - self.tol], axis=1)
             dg = np.concatenate([dc, -dc], axis=1)
@@ -340,7 +352,7 @@ class TaskConstraint:
         fresh: draw new samples instead of pool rows.
     """
 
-    def __init__(self, fs: FeasibleSet, seed: int = 0, pool_size: int = 128,
+    def __init__(self, fs: FeasibleSet, seed: int = 0, pool_size: int = 64,
                  fresh: bool = False):
         self.fs = fs
         self.seed = int(seed)
@@ -349,6 +361,8 @@ class TaskConstraint:
         self._pool: np.ndarray | None = None
         self._anchor_u = np.zeros((0, fs.n))
         self._anchor_q = np.zeros((0, 2))
+        self._anchor_dq = np.zeros((0, 2, fs.n))
+        self.begin_ask()
 
     @property
     def pool(self) -> np.ndarray:
@@ -360,23 +374,45 @@ class TaskConstraint:
             self.add_anchors(self._pool)
         return self._pool
 
-    def add_anchors(self, U, q=None) -> None:
+    def add_anchors(self, U, rest: RestPostures | None = None) -> None:
         """Stimulations (and their continuation rest postures, computed if not given) that
         seed the local solves of ``fun``."""
         if self._pool is None:  # the pool comes first, whatever the order of calls
             _ = self.pool
         U = np.atleast_2d(np.asarray(U, dtype=float))
-        if q is None:
-            q = rest_postures(self.fs.model, U).q
+        R = rest_postures(self.fs.model, U) if rest is None else rest
         self._anchor_u = np.vstack([self._anchor_u, U])
-        self._anchor_q = np.vstack([self._anchor_q, np.atleast_2d(q)])
+        self._anchor_q = np.vstack([self._anchor_q, np.atleast_2d(R.q)])
+        dq = np.asarray(R.dq_du).reshape(-1, 2, self.fs.n)
+        self._anchor_dq = np.concatenate([self._anchor_dq, np.nan_to_num(dq)])
+
+    def begin_ask(self) -> None:
+        """Forget the solutions of the previous ask's evaluations (call before every ask):
+        within an ask each evaluation also warm-starts from the latest ones (an SLSQP iterate
+        is close to the one before), and this keeps an ask's results the same whether the run
+        was resumed before it or not."""
+        self._recent_u = np.zeros((0, self.fs.n))
+        self._recent_q = np.zeros((0, 2))
+        self._recent_dq = np.zeros((0, 2, self.fs.n))
 
     def fun(self, X) -> tuple[np.ndarray, np.ndarray]:
-        X = np.atleast_2d(np.asarray(X, dtype=float))
+        X = np.clip(np.atleast_2d(np.asarray(X, dtype=float)), 0.0, 1.0)
         _ = self.pool
-        d2 = ((X[:, None, :] - self._anchor_u[None, :, :]) ** 2).sum(axis=2)
-        q0 = self._anchor_q[np.argmin(d2, axis=1)]
-        return self.fs.constraint(np.clip(X, 0.0, 1.0), q_init=q0)
+        U = np.vstack([self._anchor_u, self._recent_u])
+        Q = np.vstack([self._anchor_q, self._recent_q])
+        D = np.concatenate([self._anchor_dq, self._recent_dq])
+        k = np.argmin(((X[:, None, :] - U[None, :, :]) ** 2).sum(axis=2), axis=1)
+        # first-order prediction from the nearest known solution (its implicit-function
+        # derivative), kept only where it is a small step
+        step = np.einsum("mjn,mn->mj", D[k], X - U[k])
+        step[np.linalg.norm(step, axis=1) > 0.2] = 0.0
+        q0 = Q[k] + step
+        hand, dh, ok, q, dq = local_rest_hands(self.fs.model, X, q0)
+        keep = ok
+        self._recent_u = np.vstack([self._recent_u, X[keep]])[-RECENT:]
+        self._recent_q = np.vstack([self._recent_q, q[keep]])[-RECENT:]
+        self._recent_dq = np.concatenate([self._recent_dq, dq[keep]])[-RECENT:]
+        return self.fs._constraint_from_hands(hand, dh, ok)
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         if self.fresh:

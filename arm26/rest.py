@@ -45,6 +45,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numba
 import numpy as np
+from llvmlite import ir as llvm_ir
+from numba.extending import intrinsic
 
 from . import _mjc
 from .equilibrium import relaxed_start
@@ -77,6 +79,52 @@ __all__ = ["RestPosture", "RestPostures", "rest_posture", "rest_postures", "rest
            "limit_torque", "RestOptions"]
 
 _njit = numba.njit(cache=True, error_model="numpy")
+
+
+# MuJoCo's C functions are called through their addresses (plain integers), not as ctypes
+# function objects: numba types a ctypes function argument in Python on every call (about
+# 0.3 ms each here), which would dominate a rest posture that costs tens of microseconds.
+_VOIDP = llvm_ir.IntType(8).as_pointer()
+
+
+@intrinsic
+def _call2(typingctx, fn, m, d):
+    """fn(m, d) for void fn(const mjModel*, mjData*), all three given as addresses."""
+    def codegen(context, builder, signature, args):
+        fnty = llvm_ir.FunctionType(llvm_ir.VoidType(), [_VOIDP, _VOIDP])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(f, [builder.inttoptr(args[1], _VOIDP), builder.inttoptr(args[2], _VOIDP)])
+        return context.get_dummy_value()
+    return numba.types.void(numba.types.intp, numba.types.intp, numba.types.intp), codegen
+
+
+@intrinsic
+def _call_rne(typingctx, fn, m, d, res):
+    """mj_rne(m, d, 0, res) (flg_acc = 0: the bias forces; gravity at zero velocity)."""
+    def codegen(context, builder, signature, args):
+        fnty = llvm_ir.FunctionType(llvm_ir.VoidType(),
+                                    [_VOIDP, _VOIDP, llvm_ir.IntType(32), _VOIDP])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(f, [builder.inttoptr(args[1], _VOIDP), builder.inttoptr(args[2], _VOIDP),
+                         llvm_ir.Constant(llvm_ir.IntType(32), 0),
+                         builder.inttoptr(args[3], _VOIDP)])
+        return context.get_dummy_value()
+    it = numba.types.intp
+    return numba.types.void(it, it, it, it), codegen
+
+
+@intrinsic
+def _call_jac_site(typingctx, fn, m, d, jacp, jacr, site):
+    """mj_jacSite(m, d, jacp, jacr, site)."""
+    def codegen(context, builder, signature, args):
+        fnty = llvm_ir.FunctionType(llvm_ir.VoidType(),
+                                    [_VOIDP, _VOIDP, _VOIDP, _VOIDP, llvm_ir.IntType(32)])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(f, [builder.inttoptr(a, _VOIDP) for a in args[1:5]]
+                     + [builder.trunc(args[5], llvm_ir.IntType(32))])
+        return context.get_dummy_value()
+    it = numba.types.intp
+    return numba.types.void(it, it, it, it, it, it), codegen
 
 # solver status codes
 _CONVERGED, _NOT_CONVERGED, _NONPHYSICAL = 0, 1, 2
@@ -312,11 +360,11 @@ def _geometry(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, q, qpos, ten_len
     (n, 2), T0 = -G + tau_passive, the hand (x, z) and, if want, its Jacobian (2, 2)."""
     for i in range(2):
         qpos[i] = q[i]
-    f_kin(mp, dp)
-    f_com(mp, dp)
-    f_ten(mp, dp)
-    f_rne(mp, dp, 0, bias.ctypes.data)
-    f_pas(mp, dp)
+    _call2(f_kin, mp, dp)
+    _call2(f_com, mp, dp)
+    _call2(f_ten, mp, dp)
+    _call_rne(f_rne, mp, dp, bias.ctypes.data)
+    _call2(f_pas, mp, dp)
     nt = ten_len.shape[0]
     for j in range(tid.shape[0]):
         t = tid[j]
@@ -331,7 +379,7 @@ def _geometry(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, q, qpos, ten_len
     hand[0] = site_xpos[hand_id, 0]
     hand[1] = site_xpos[hand_id, 2]
     if want:
-        f_jac(mp, dp, jacp.ctypes.data, jacr.ctypes.data, hand_id)
+        _call_jac_site(f_jac, mp, dp, jacp.ctypes.data, jacr.ctypes.data, hand_id)
         for i in range(2):
             jhand[0, i] = jacp[0, i]
             jhand[1, i] = jacp[2, i]
@@ -610,9 +658,14 @@ def _finish(G, P, LM, u, q, lce, opts, W, out_f, out_R, out_hand, out_K, out_dq,
 
 
 @_njit
-def _batch(G, P, LM, U, u0, q_start, lce_start, Q_init, use_init, opts, cont, Q, LCE, FM,
-           RES, HAND, KS, DQ, DH, ENG, STATUS, FOLDS, ITER):
-    """Rest postures of every row of U (see rest_postures)."""
+def _batch(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid,
+           bias, passive, site_xpos, hand_id, jacp, jacr, P, LM, U, u0, q_start, lce_start,
+           Q_init, use_init, opts, cont, Q, LCE, FM, RES, HAND, KS, DQ, DH, ENG, STATUS, FOLDS,
+           ITER):
+    """Rest postures of every row of U (see rest_postures). The MuJoCo handles come as separate
+    arguments (numba's dispatcher types a tuple argument in Python, slowly, on every call)."""
+    G = (mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid,
+         bias, passive, site_xpos, hand_id, jacp, jacr)
     n = P.shape[0]
     W = _new_work(n)
     for i in range(U.shape[0]):
@@ -637,24 +690,45 @@ def _batch(G, P, LM, U, u0, q_start, lce_start, Q_init, use_init, opts, cont, Q,
         ITER[i] = its
 
 
+@_njit
+def _local_hands(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx,
+                 tid, bias, passive, site_xpos, hand_id, jacp, jacr, P, LM, U, Q_init, opts,
+                 HAND, DH, OK, QOUT, DQ):
+    """Local solves from Q_init: only the rest hand, its derivative and whether the rest
+    posture is converged, physical and stable (the constraint callbacks of the optimiser)."""
+    G = (mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid,
+         bias, passive, site_xpos, hand_id, jacp, jacr)
+    n = P.shape[0]
+    W = _new_work(n)
+    q = np.empty(2)
+    lce = np.empty(n)
+    fm = np.empty(n)
+    res = np.empty(2)
+    ks = np.empty((2, 2))
+    eng = np.empty(2, dtype=np.int64)
+    for i in range(U.shape[0]):
+        q[0], q[1] = Q_init[i, 0], Q_init[i, 1]
+        for j in range(n):
+            lce[j] = -1.0
+        st, _its = _solve(G, P, LM, U[i], q, lce, False, opts, W)
+        s2 = _finish(G, P, LM, U[i], q, lce, opts, W, fm, res, HAND[i], ks, DQ[i], DH[i], eng)
+        e0, _e1 = _eig2(ks)
+        OK[i] = st == _CONVERGED and s2 == 0 and e0 > 0.0
+        QOUT[i, 0], QOUT[i, 1] = q[0], q[1]
+
+
 # ---------------------------------------------------------------------------------------------
 # Python side
 # ---------------------------------------------------------------------------------------------
 
 
 @functools.lru_cache(maxsize=1)
-def _extra_functions() -> tuple:
+def _function_addresses() -> tuple[int, ...]:
+    """Addresses of mj_kinematics, mj_comPos, mj_tendon, mj_rne, mj_passive, mj_jacSite in the
+    libmujoco the bindings loaded."""
     lib = _mjc._library()
-
-    def fn(name, extra=()):
-        f = getattr(lib, name)
-        f.argtypes = [ctypes.c_void_p, ctypes.c_void_p] + list(extra)
-        f.restype = None
-        return f
-
-    return (fn("mj_kinematics"), fn("mj_comPos"), fn("mj_tendon"),
-            fn("mj_rne", [ctypes.c_int, ctypes.c_void_p]), fn("mj_passive"),
-            fn("mj_jacSite", [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]))
+    names = ("mj_kinematics", "mj_comPos", "mj_tendon", "mj_rne", "mj_passive", "mj_jacSite")
+    return tuple(int(ctypes.cast(getattr(lib, n), ctypes.c_void_p).value) for n in names)
 
 
 def limit_table(m: mujoco.MjModel) -> np.ndarray:
@@ -699,13 +773,18 @@ class _Solver:
         self.u0 = np.ascontiguousarray(start.u0, dtype=float)
         self.q_start = np.ascontiguousarray(start.q, dtype=float)
         self.lce_start = np.ascontiguousarray(start.l_ce0, dtype=float)
+        o = RestOptions()
+        self.opts = np.array([o.tol, o.fd_step, o.max_step, float(o.max_iter)])
+
+        # what the kernels take: addresses and views of the private MjData (built once)
+        d = self.d
+        self.G = (self.m._address, d._address, *_function_addresses(), d.qpos, d.ten_length,
+                  d.ten_J, self.jidx, np.ascontiguousarray(model.tendon_ids, dtype=np.int64),
+                  self.bias, d.qfrc_passive, d.site_xpos, int(model.hand_site_id), self.jacp,
+                  self.jacr)
 
     def handles(self) -> tuple:
-        d = self.d
-        return (self.m._address, d._address, *_extra_functions(), d.qpos, d.ten_length,
-                d.ten_J, self.jidx, np.ascontiguousarray(self.model.tendon_ids, dtype=np.int64),
-                self.bias, d.qfrc_passive, d.site_xpos, int(self.model.hand_site_id),
-                self.jacp, self.jacr)
+        return self.G
 
 
 _SOLVERS: dict[str, _Solver] = {}
@@ -854,10 +933,12 @@ def rest_postures(model: ArmModel, U, *, q_init=None, options: RestOptions | Non
                DQ=np.zeros((m_rows, 2, n)), DH=np.zeros((m_rows, 2, n)),
                ENG=np.zeros((m_rows, 2), dtype=np.int64), STATUS=np.zeros(m_rows, np.int64),
                FOLDS=np.zeros(m_rows, np.int64), ITER=np.zeros(m_rows, np.int64))
-    _batch(s.handles(), s.P, s.LM, U, s.u0, s.q_start, s.lce_start, Q_init, use_init, o, c,
+    _batch(*s.handles(), s.P, s.LM, U, s.u0, s.q_start, s.lce_start, Q_init, use_init, o, c,
            *out.values())
-    K = out["KS"]
-    eig = np.linalg.eigvalsh(K) if m_rows else np.zeros((0, 2))
+    K = out["KS"]  # symmetric 2 x 2: eigenvalues in closed form
+    mean = 0.5 * (K[:, 0, 0] + K[:, 1, 1])
+    rad = np.sqrt(0.25 * (K[:, 0, 0] - K[:, 1, 1]) ** 2 + K[:, 0, 1] ** 2)
+    eig = np.stack([mean - rad, mean + rad], axis=1)
     status = out["STATUS"]
     return RestPostures(
         u=U.copy(), q=out["Q"], hand=out["HAND"], l_ce=out["LCE"],
@@ -865,6 +946,24 @@ def rest_postures(model: ArmModel, U, *, q_init=None, options: RestOptions | Non
         converged=status != _NOT_CONVERGED, physical=status != _NONPHYSICAL,
         limit=out["ENG"], stiffness=eig, stable=eig[:, 0] > 0.0, fold=out["FOLDS"] > 0,
         dq_du=out["DQ"], dhand_du=out["DH"], iterations=out["ITER"])
+
+
+def local_rest_hands(model: ArmModel, U: np.ndarray, q_init: np.ndarray) -> tuple:
+    """(hand (m, 2), dhand/du (m, 2, n), ok (m,), q (m, 2), dq/du (m, 2, n)) of local solves
+    from q_init (m, 2).
+
+    The lean form of ``rest_postures(model, U, q_init=q_init)`` for callbacks called very often
+    (the optimiser's constraints): U and q_init must be valid float arrays (not checked)."""
+    s = _solver(model)
+    m_rows = U.shape[0]
+    hand = np.empty((m_rows, 2))
+    dh = np.empty((m_rows, 2, s.P.shape[0]))
+    ok = np.empty(m_rows, dtype=np.bool_)
+    q = np.empty((m_rows, 2))
+    dq = np.empty((m_rows, 2, s.P.shape[0]))
+    _local_hands(*s.G, s.P, s.LM, np.ascontiguousarray(U, dtype=float),
+                 np.ascontiguousarray(q_init, dtype=float), s.opts, hand, dh, ok, q, dq)
+    return hand, dh, ok, q, dq
 
 
 def rest_posture(model: ArmModel, u, *, q_init=None, options: RestOptions | None = None

@@ -41,7 +41,8 @@ TASKS = ("manifold", "point")
 #: which ones the user gave).
 DEFAULTS: dict[str, Any] = {"cost": "je", "optimizer": "bo", "iters": 600, "init": 10,
                             "beta": 0.01, "restarts": 30, "seed": 0, "task": "manifold",
-                            "duration": "free", "batch": 1}
+                            "duration": "free", "batch": 1, "constraint": "task",
+                            "tol": 0.005}
 #: Figures written per run: file suffix -> what it shows.
 FIGURES = {"paths": "five best hand paths, bar and start posture",
            "speed": "tangential hand speed of the best",
@@ -74,8 +75,15 @@ def _parser() -> argparse.ArgumentParser:
     a("--seed", type=int, help="optimiser seed (default 0)")
     a("--batch", type=int, help="BO points per iteration (default 1, the paper; >1 uses the "
       "constant-liar batch and simulates each batch together)")
-    a("--weight", type=float, help="weight of J_opt in J_total = task constraint + weight * "
-      "J_opt (default 0.01, the paper)")
+    a("--constraint", choices=("task", "penalty"),
+      help="how the task enters: 'task' (default) = a constraint: only stimulations whose rest "
+      "posture puts the hand within --tol of the bar (or point) are tried, and J_opt is "
+      "minimised; 'penalty' = the paper's eq. 7 literally, J_total = miss^2 + weight * J_opt "
+      "(in SI units most costs then stop 14-41 cm short of the bar, docs/study.md)")
+    a("--tol", type=float, metavar="METRES",
+      help="--constraint task: tolerance on the rest hand [m] (default 0.005)")
+    a("--weight", type=float, help="--constraint penalty: weight of J_opt in J_total = miss^2 "
+      "+ weight * J_opt (default 0.01, the paper)")
     a("--task", choices=TASKS, help="manifold (reach the bar, default) or point (--target)")
     a("--target", type=float, nargs=2, metavar=("X", "Z"),
       help="target hand position [m] of --task point")
@@ -120,6 +128,14 @@ def _validate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None
         parser.error(f"--beta must be a finite number >= 0, got {args.beta}")
     if args.weight is not None and not (math.isfinite(args.weight) and args.weight >= 0):
         parser.error(f"--weight must be a finite number >= 0, got {args.weight}")
+    if args.tol is not None and not (math.isfinite(args.tol) and args.tol > 0):
+        parser.error(f"--tol must be a positive distance [m], got {args.tol}")
+    mode = args.constraint or DEFAULTS["constraint"]
+    if args.resume is None and mode == "task" and args.weight is not None:
+        parser.error("--weight applies to --constraint penalty only (the task mode minimises "
+                     "J_opt itself)")
+    if args.resume is None and mode == "penalty" and args.tol is not None:
+        parser.error("--tol applies to --constraint task only")
     if args.bar_distance is not None and not (math.isfinite(args.bar_distance)
                                               and args.bar_distance > 0):
         parser.error(f"--bar-distance must be > 0 [m], got {args.bar_distance}")
@@ -193,7 +209,8 @@ def _jobs_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -
              "batch_size": args.batch, "task": task, "duration": args.duration_s,
              "sim": sim, "model": args.model, "out": args.out, "resume": None,
              "figures": not args.no_figures,
-             "cost_options": {} if args.weight is None else {"weight": args.weight}}
+             "cost_options": {} if args.weight is None else {"weight": args.weight},
+             "constraint": args.constraint, "tol": args.tol}
             for key in _cost_keys(args.cost, parser)]
 
 
@@ -207,6 +224,8 @@ _RECORDED = {
     "seed": lambda c: c["seed"],
     "batch": lambda c: c["optimizer_settings"].get("batch_size"),
     "weight": lambda c: (c.get("cost_options") or {}).get("weight", 0.01),
+    "constraint": lambda c: (c.get("constraint") or {}).get("mode"),
+    "tol": lambda c: (c.get("constraint") or {}).get("tol"),
 }
 
 
@@ -412,12 +431,14 @@ def _row(result) -> dict:
     m = b["measures"] or {}
     return {"cost": result.cost, "optimizer": result.config["optimizer"],
             "seed": result.config["seed"], "episodes": result.n_episodes,
+            "mode": (result.config.get("constraint") or {}).get("mode", "penalty"),
             "J_total": b["J_total"], "J_opt": b["J_opt"],
             "height": b["endpoint_height_pct_L"], "peak_speed": m.get("peak_speed",
                                                                       b["peak_speed"]),
             "settle_time": b["settle_time"], "status": b["status"], "u": b["u"],
             "miss": (math.sqrt(b["terms"]["position"]) if "position" in b["terms"] else None),
             "timings": result.timings, "n_penalised": s["n_penalised"],
+            "n_missed": s["n_missed"],
             "n_resumed": result.n_resumed, "warnings": result.warnings}
 
 
@@ -441,7 +462,9 @@ def run_job(job: dict, progress: Callable | None = None) -> dict:
             restarts=job["restarts"], seed=job["seed"], duration=job["duration"],
             out_dir=job["out"], progress=progress, sim=job["sim"],
             batch_size=job["batch_size"], cost_options=job.get("cost_options"), path=path,
-            resume=path if path is not None and Path(path).exists() else None)
+            resume=path if path is not None and Path(path).exists() else None,
+            constraint=job.get("constraint") or "task",
+            tol=job.get("tol") or 0.005)
     stem = result.path.resolve().with_suffix("")
     outputs = {"mcap": str(result.path.resolve())}
     if job.get("figures", True):
@@ -608,11 +631,12 @@ def summary_table(rows: Sequence[dict]) -> str:
     if not rows:
         return "(no finished run)"
     muscles = list(rows[0]["u"])
-    head = ["cost", "opt", "seed", "J_total", "J_opt", "miss[m]", "height[%L]", "v_peak[m/s]",
-            "settle[s]"] + muscles
+    head = ["cost", "opt", "seed", "mode", "J_total", "J_opt", "miss[m]", "height[%L]",
+            "v_peak[m/s]", "settle[s]"] + muscles
     table = [head]
     for r in rows:
-        table.append([r["cost"], r["optimizer"], str(r["seed"]), _fmt(r["J_total"], ".5g"),
+        table.append([r["cost"], r["optimizer"], str(r["seed"]), r.get("mode", "penalty"),
+                      _fmt(r["J_total"], ".5g"),
                       _fmt(r["J_opt"], ".5g"), _fmt(r.get("miss"), ".3f"),
                       _fmt(r["height"], ".1f"),
                       _fmt(r["peak_speed"], ".3f"), _fmt(r["settle_time"], ".3f")]
@@ -627,8 +651,10 @@ def summary_table(rows: Sequence[dict]) -> str:
 
 def _report(rows: list[dict], out: TextIO) -> None:
     print("", file=out)
-    print("best stimulation per run. miss: distance of the final hand position from the target "
-          "(bar or point);\nheight: final hand height above the shoulder [% of the arm length L];"
+    print("best stimulation per run. mode: task = the rest posture must reach the target within "
+          "--tol and J_total is J_opt; penalty = eq. 7, J_total = miss^2 + weight * J_opt;\n"
+          "miss: distance of the final hand position from the target (bar or point);\n"
+          "height: final hand height above the shoulder [% of the arm length L];"
           " v_peak: peak tangential hand speed;\nsettle: time the hand came to rest (- if it did "
           "not by the time cap or the run has a fixed duration)", file=out)
     print(summary_table(rows), file=out)
@@ -638,7 +664,12 @@ def _report(rows: list[dict], out: TextIO) -> None:
         if r["n_resumed"]:
             notes.append(f"{r['n_resumed']} episodes resumed from the file")
         if r["n_penalised"]:
-            notes.append(f"{r['n_penalised']} failed episodes penalised")
+            n_missed = r.get("n_missed", 0)
+            if n_missed:
+                notes.append(f"{n_missed} episodes missed the task (ended away from their "
+                             "rest posture) and were penalised")
+            if r["n_penalised"] - n_missed:
+                notes.append(f"{r['n_penalised'] - n_missed} failed episodes penalised")
         if r["status"] != "ok":
             notes.append(f"best episode status {r['status']}")
         if r["warnings"]:

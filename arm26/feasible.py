@@ -40,6 +40,8 @@ DEFAULT_TOL = 0.005
 PROJECTION_TOL = 1e-6
 #: Latest evaluations of an ask kept as warm starts of the next ones.
 RECENT = 16
+#: The optimiser's constraints hold this far inside the tolerance band [m].
+MARGIN = 1e-6
 
 
 @dataclass(frozen=True)
@@ -239,9 +241,9 @@ class FeasibleSet:
         n = int(n)
         tries = 20 * n if max_tries is None else int(max_tries)
         out = []
-        for _ in range(tries):
-            if len(out) >= n:
-                break
+        for k in range(tries):
+            if len(out) >= n or (k >= max(2 * n, 16) and not out):
+                break  # enough, or nothing found in many draws: the target is out of reach
             p = self.project(rng.uniform(0.0, 1.0, self.n))
             if p.success:
                 out.append(p.u)
@@ -370,7 +372,7 @@ class TaskConstraint:
             rng = np.random.default_rng([self.seed, 0x7EA5])
             self._pool = self.fs.sample(rng, self.pool_size)
             if not len(self._pool):
-                raise ValueError(_unreachable_message(self.fs))
+                raise ValueError(_unreachable_message(self.fs, reach=True))
             self.add_anchors(self._pool)
         return self._pool
 
@@ -394,9 +396,22 @@ class TaskConstraint:
         self._recent_u = np.zeros((0, self.fs.n))
         self._recent_q = np.zeros((0, 2))
         self._recent_dq = np.zeros((0, 2, self.fs.n))
+        self._memo: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
     def fun(self, X) -> tuple[np.ndarray, np.ndarray]:
         X = np.clip(np.atleast_2d(np.asarray(X, dtype=float)), 0.0, 1.0)
+        # within an ask a point evaluated again gets the same answer (a warm start from other
+        # solutions could land in another basin of a multistable u)
+        keys = [x.tobytes() for x in X]
+        todo = [i for i, k in enumerate(keys) if k not in self._memo]
+        if todo:
+            g, dg = self._evaluate(X[todo])
+            for j, i in enumerate(todo):
+                self._memo[keys[i]] = (g[j], dg[j])
+        return (np.array([self._memo[k][0] for k in keys]),
+                np.array([self._memo[k][1] for k in keys]))
+
+    def _evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         _ = self.pool
         U = np.vstack([self._anchor_u, self._recent_u])
         Q = np.vstack([self._anchor_q, self._recent_q])
@@ -412,7 +427,10 @@ class TaskConstraint:
         self._recent_u = np.vstack([self._recent_u, X[keep]])[-RECENT:]
         self._recent_q = np.vstack([self._recent_q, q[keep]])[-RECENT:]
         self._recent_dq = np.concatenate([self._recent_dq, dq[keep]])[-RECENT:]
-        return self.fs._constraint_from_hands(hand, dh, ok)
+        g, dg = self.fs._constraint_from_hands(hand, dh, ok)
+        # 1 um inside the band: the asked point's rest posture, solved afresh from the start
+        # posture (to ~1e-9 m of this local solve), then still lies within tol
+        return g + MARGIN, dg
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         if self.fresh:
@@ -428,9 +446,17 @@ class TaskConstraint:
         return bool(np.all(g <= 0.0)), R[0]
 
 
-def _unreachable_message(fs: FeasibleSet) -> str:
+def _unreachable_message(fs: FeasibleSet, reach: bool = False) -> str:
     if fs.kind == "bar":
-        return (f"no stimulation in [0, 1]^{fs.n} brings the hand to rest on the bar at "
-                f"x = {fs.target[0]:.4f} m (within {fs.tol:g} m)")
-    return (f"no stimulation in [0, 1]^{fs.n} brings the hand to rest at "
-            f"({fs.target[0]:.4f}, {fs.target[1]:.4f}) m (within {fs.tol:g} m)")
+        msg = (f"no stimulation in [0, 1]^{fs.n} brings the hand to rest on the bar at "
+               f"x = {fs.target[0]:.4f} m (within {fs.tol:g} m)")
+    else:
+        msg = (f"no stimulation in [0, 1]^{fs.n} brings the hand to rest at "
+               f"({fs.target[0]:.4f}, {fs.target[1]:.4f}) m (within {fs.tol:g} m)")
+    if reach:  # where the hand can rest, from a spread of stimulations
+        R = rest_postures(fs.model, np.random.default_rng(0).uniform(size=(256, fs.n)))
+        h = R.hand[R.ok]
+        msg += (f"; the hand comes to rest at x in [{h[:, 0].min():.3f}, {h[:, 0].max():.3f}] m, "
+                f"z in [{h[:, 1].min():.3f}, {h[:, 1].max():.3f}] m for 256 random "
+                "stimulations (python -m arm26.inspect shows the reachable heights on the bar)")
+    return msg

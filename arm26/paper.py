@@ -57,7 +57,14 @@ def _parser() -> argparse.ArgumentParser:
       "(default 1)")
     a("--point-height", type=float, help="target height of the point-to-point task (Fig. S1) "
       "on the bar's line, above the shoulder [%% of the arm length] (default 0)")
-    a("--weight", type=float, help="weight of J_opt in J_total (default 0.01, the paper)")
+    a("--constraint", choices=("task", "penalty"), default="task",
+      help="'task' (default): every run only tries stimulations whose rest posture puts the "
+      "hand within --tol of the bar (or point) and minimises J_opt; 'penalty': the paper's "
+      "eq. 7 literally, J_total = miss^2 + weight * J_opt (docs/study.md has both)")
+    a("--tol", type=float, default=0.005, help="task tolerance [m] of --constraint task "
+      "(default 0.005)")
+    a("--weight", type=float, help="--constraint penalty: weight of J_opt in J_total "
+      "(default 0.01, the paper)")
     a("--time-cap", type=float, help="longest free movement [s] (default: the simulator's 5 s)")
     a("--model", help="MJCF file (default: the packaged arm)")
     a("--quick", action="store_true", help=f"a small study: --iters {QUICK['iters']} --repeats "
@@ -82,6 +89,7 @@ def _settings(args: argparse.Namespace):
     given = {"iters": args.iters, "n_init": args.init, "repeats": args.repeats,
              "compare": args.compare, "fixed_duration": args.fixed_duration,
              "point_height": args.point_height, "weight": args.weight,
+             "constraint": args.constraint, "tol": args.tol,
              "time_cap": args.time_cap, "model": args.model}
     kw = {k: v for k, v in given.items() if v is not None}
     for k, v in quick.items():

@@ -16,14 +16,15 @@ limits are all position-dependent), rest postures are the critical points of V a
 ones its minima: the static stiffness K = -dR/dq is symmetric, and positive definite exactly at a
 stable rest posture.
 
-Which rest posture (docs/model.md, "Rest posture"): a static u may have several. The map follows
-the stable rest posture continuously along u(s) = u0 + s (u - u0), s: 0 -> 1, from the relaxed
-start (q_start, u0), where s = 0 is the start posture itself. Each continuation step is solved by
-a modified Newton method (K + mu I positive definite, step length bounded), i.e. it moves downhill
-on V; where the followed minimum disappears (a fold: the arm would snap), the same method falls
-into the next minimum downhill and the result is flagged ``fold``. The simulated movement is not
-quasi-static, so this is a model of which basin it ends in; the validation against simulated
-episodes is in docs/model.md and tests/test_rest.py.
+Which rest posture (docs/model.md, "Rest posture"): a static u may have several stable ones
+(about 1.5 % of uniform random stimulations have two). The map descends the potential V of the
+full stimulation u from the start posture by a modified Newton method (K + mu I positive
+definite, each step at most ``max_step`` = 0.25 rad long), i.e. it slides downhill from where the
+movement starts into the minimum that basin holds. This was chosen by measurement against the
+simulator: on 1000 uniform random u it finds the simulated movement's end in every case, where
+following the rest posture quasi-statically along u(s) = u0 + s (u - u0) (``method=
+"continuation"``, also available) picks another minimum in 15 multistable cases: the movement
+is dynamic, not quasi-static. :func:`rest_alternatives` lists every stable rest posture of a u.
 
 Derivatives by the implicit function theorem: dq/du = K^{-1} dR/du with dR/du = -J^T diag(dF/du),
 d hand/du = J_hand dq/du. The muscle part of K is analytic (implicit differentiation of the static
@@ -128,6 +129,10 @@ def _call_jac_site(typingctx, fn, m, d, jacp, jacr, site):
 
 # solver status codes
 _CONVERGED, _NOT_CONVERGED, _NONPHYSICAL = 0, 1, 2
+# how a rest posture is found: descent from the start posture, continuation from the relaxed
+# start, local solve from a given posture
+_MODE_DESCENT, _MODE_CONTINUATION, _MODE_LOCAL = 0, 1, 2
+METHODS = {"descent": _MODE_DESCENT, "continuation": _MODE_CONTINUATION}
 # limit table columns per joint
 (_LM_ON, _LM_LO, _LM_HI, _LM_MARGIN, _LM_K, _LM_DMIN, _LM_DMAX, _LM_WIDTH, _LM_MID, _LM_POW,
  _LM_W) = range(11)
@@ -139,6 +144,11 @@ class RestOptions:
     """Numerical settings of the rest-posture solve (defaults are what the tests validate).
 
     Attributes:
+        method: "descent" (default): the modified Newton descent on the potential from the
+            start posture at the full stimulation, each step at most ``max_step`` long;
+            "continuation": follow the rest posture along u(s) = u0 + s (u - u0) from the
+            relaxed start (docs/model.md compares both with the simulator: descent matches
+            the simulated end in the multistable cases where continuation does not).
         tol: convergence on the joint torque residual [N m].
         fd_step: step of the forward differences of the geometry [rad].
         max_step: largest joint change of one Newton iteration [rad] (keeps each iteration
@@ -151,6 +161,7 @@ class RestOptions:
             predictor even at the smallest step marks a fold [rad].
     """
 
+    method: str = "descent"
     tol: float = 1e-8
     fd_step: float = 1e-6
     max_step: float = 0.25
@@ -660,7 +671,7 @@ def _finish(G, P, LM, u, q, lce, opts, W, out_f, out_R, out_hand, out_K, out_dq,
 @_njit
 def _batch(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid,
            bias, passive, site_xpos, hand_id, jacp, jacr, P, LM, U, u0, q_start, lce_start,
-           Q_init, use_init, opts, cont, Q, LCE, FM, RES, HAND, KS, DQ, DH, ENG, STATUS, FOLDS,
+           Q_init, mode, opts, cont, Q, LCE, FM, RES, HAND, KS, DQ, DH, ENG, STATUS, FOLDS,
            ITER):
     """Rest postures of every row of U (see rest_postures). The MuJoCo handles come as separate
     arguments (numba's dispatcher types a tuple argument in Python, slowly, on every call)."""
@@ -670,13 +681,19 @@ def _batch(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_
     W = _new_work(n)
     for i in range(U.shape[0]):
         u = U[i]
-        if use_init:
+        folds = 0
+        if mode == _MODE_LOCAL:
             for k in range(2):
                 Q[i, k] = Q_init[i, k]
             for j in range(n):
                 LCE[i, j] = -1.0
             st, its = _solve(G, P, LM, u, Q[i], LCE[i], False, opts, W)
-            folds = 0
+        elif mode == _MODE_DESCENT:
+            for k in range(2):
+                Q[i, k] = q_start[k]
+            for j in range(n):
+                LCE[i, j] = lce_start[j]
+            st, its = _solve(G, P, LM, u, Q[i], LCE[i], False, opts, W)
         else:
             for k in range(2):
                 Q[i, k] = q_start[k]
@@ -920,7 +937,9 @@ def rest_postures(model: ArmModel, U, *, q_init=None, options: RestOptions | Non
     opts = RestOptions() if options is None else options
     s = _solver(model)
     m_rows, n = U.shape
-    use_init = q_init is not None
+    if opts.method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {opts.method!r}")
+    mode = METHODS[opts.method] if q_init is None else _MODE_LOCAL
     Q_init = (np.zeros((m_rows, 2)) if q_init is None
               else np.ascontiguousarray(np.broadcast_to(np.asarray(q_init, float), (m_rows, 2))))
     if not np.all(np.isfinite(Q_init)):
@@ -933,7 +952,7 @@ def rest_postures(model: ArmModel, U, *, q_init=None, options: RestOptions | Non
                DQ=np.zeros((m_rows, 2, n)), DH=np.zeros((m_rows, 2, n)),
                ENG=np.zeros((m_rows, 2), dtype=np.int64), STATUS=np.zeros(m_rows, np.int64),
                FOLDS=np.zeros(m_rows, np.int64), ITER=np.zeros(m_rows, np.int64))
-    _batch(*s.handles(), s.P, s.LM, U, s.u0, s.q_start, s.lce_start, Q_init, use_init, o, c,
+    _batch(*s.handles(), s.P, s.LM, U, s.u0, s.q_start, s.lce_start, Q_init, mode, o, c,
            *out.values())
     K = out["KS"]  # symmetric 2 x 2: eigenvalues in closed form
     mean = 0.5 * (K[:, 0, 0] + K[:, 1, 1])

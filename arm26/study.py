@@ -41,9 +41,11 @@ from typing import Any
 import numpy as np
 
 from .experiment import (
+    DEFAULT_POOL,
     RANDOM_CHUNK,
     RunResult,
     _config_differences,
+    _constraint_config,
     _make_config,
     load_result,
 )
@@ -80,6 +82,29 @@ FIGURES = {
 }
 
 
+#: What J is in each constraint mode (report captions).
+J_MEANING = {
+    "task": "J_opt (task mode: only stimulations whose rest posture puts the hand within the "
+            "tolerance of the bar are evaluated, and J is the cost of Table 1 itself)",
+    "penalty": "J_total = miss^2 + weight * J_opt (penalty mode: the paper's eq. 7)",
+}
+
+
+def captions(settings: Settings) -> dict[str, str]:
+    """The figure captions for the study's constraint mode."""
+    out = dict(FIGURES)
+    if settings.constraint == "task":
+        out["fig6_random_vs_bo.png"] = (
+            "Fig. 6: J_opt of every evaluation that fulfilled the task (rest hand within "
+            f"{1e3 * settings.tol:g} mm of the bar and the movement arrived there) of the "
+            "random-testing runs and of the BO runs (cost je; both sample the same feasible "
+            "set); boxes at the quartiles, whiskers at 1.5 IQR, triangles at the means.")
+        out["fig7_convergence.png"] = (
+            "Fig. 7: best J_opt so far over the episodes (lowest J_opt of the evaluations that "
+            "fulfilled the task), mean +- sd of the repeated BO runs (cost je).")
+    return out
+
+
 class StudyError(ValueError):
     """A study directory that does not fit the settings, or a report with runs missing."""
 
@@ -99,7 +124,10 @@ class Settings:
             gives no point, this is our choice, docs/study.md).
         model: MJCF file (None: the packaged arm).
         time_cap: the simulator's time cap [s] (None: its default, 5 s).
-        weight: the J_opt weight (None: the paper's 0.01).
+        weight: the J_opt weight of the penalty mode (None: the paper's 0.01).
+        constraint: "task" (default): every run constrained to stimulations whose rest posture
+            fulfils the task within ``tol`` (J_total is J_opt); "penalty": the paper's eq. 7.
+        tol: the task tolerance of the task mode [m].
     """
 
     iters: int = 600
@@ -113,8 +141,16 @@ class Settings:
     model: str | None = None
     time_cap: float | None = None
     weight: float | None = None
+    constraint: str = "task"
+    tol: float = 0.005
 
     def __post_init__(self) -> None:
+        if self.constraint not in ("task", "penalty"):
+            raise ValueError(f"constraint must be 'task' or 'penalty', got {self.constraint!r}")
+        if self.constraint == "task" and self.weight is not None:
+            raise ValueError("weight applies to the penalty mode only (constraint='penalty')")
+        if not (math.isfinite(float(self.tol)) and self.tol > 0):
+            raise ValueError(f"tol must be a positive distance [m], got {self.tol!r}")
         for name, low in (("iters", 1), ("n_init", 1), ("repeats", 1), ("compare", 2),
                           ("restarts", 1)):
             v = getattr(self, name)
@@ -216,7 +252,8 @@ def job(run: StudyRun, settings: Settings, out: str | Path, model: ArmModel) -> 
             "seed": run.seed, "batch_size": 1, "task": task_of(run, settings, model).to_dict(),
             "duration": run.duration, "sim": _sim(settings), "model": settings.model,
             "out": str(path.parent), "path": str(path), "resume": None, "figures": False,
-            "cost_options": _cost_options(settings), "label": run.id}
+            "cost_options": _cost_options(settings), "label": run.id,
+            "constraint": settings.constraint, "tol": settings.tol}
 
 
 def _plain(x: Any) -> Any:
@@ -241,7 +278,8 @@ def run_state(run: StudyRun, settings: Settings, out: str | Path, model: ArmMode
     planned = _make_config(model, task_of(run, settings, model), run.cost, run.optimizer,
                            settings.iters, settings.n_init, settings.beta, settings.restarts,
                            run.seed, run.duration, 1, RANDOM_CHUNK, _sim(settings),
-                           _cost_options(settings))
+                           _cost_options(settings),
+                           _constraint_config(settings.constraint, settings.tol, DEFAULT_POOL))
     diff = _config_differences(rec.config, planned)
     if diff:
         raise StudyError(f"{path} was made with other settings ({'; '.join(diff)}); use "
@@ -346,6 +384,8 @@ def measures_table(results: Mapping[str, RunResult], reference: list | None = No
             row[key] = getattr(m, key) if m is not None else None
         row["time_to_peak"] = m.time_to_peak if m is not None else None
         row["duration"] = m.duration if m is not None else None
+        for name, x in zip(res.model.muscle_names, res.best_u, strict=True):
+            row[f"u_{name}"] = float(x)
         if reference and m is not None:
             errs = compare(m, reference)
             for key, _ in TABLE_MEASURES:
@@ -408,17 +448,28 @@ def make_report(settings: Settings, out: str | Path, results: Mapping[str, RunRe
     bo_runs = [results[_run_id("manifold", "je", "bo", s, None)] for s in range(settings.compare)]
     rnd_runs = [results[_run_id("manifold", "je", "random", s, None)]
                 for s in range(settings.compare)]
-    stats6 = fig6_statistics([r.J for r in bo_runs], [r.J for r in rnd_runs])
+    def evaluations(r: RunResult) -> np.ndarray:
+        # task mode: the J_opt of the evaluations that fulfilled the task (the penalised ones
+        # carry a penalty, not a cost); penalty mode: every told J_total
+        return r.J[~r.penalised] if settings.constraint == "task" else r.J
+
+    stats6 = fig6_statistics([evaluations(r) for r in bo_runs],
+                             [evaluations(r) for r in rnd_runs])
+    stats6["excluded_penalised"] = {"bo": int(sum(r.penalised.sum() for r in bo_runs)),
+                                    "random": int(sum(r.penalised.sum() for r in rnd_runs))}
     verdict = "significant" if stats6["significant"] else "not significant"
+    ylabel = "J_opt" if settings.constraint == "task" else "J_total"
     figs["fig6_random_vs_bo.png"] = plots.boxplots(
-        {"random": [r.J for r in rnd_runs], "BO": [r.J for r in bo_runs]},
+        {"random": [evaluations(r) for r in rnd_runs], "BO": [evaluations(r) for r in bo_runs]},
+        ylabel=ylabel,
         title=f"every evaluation, cost je: t-test {p_text(stats6['p'])} ({verdict} at "
               f"{ALPHA:g})")
     curves = np.vstack([results[_run_id("manifold", "je", "bo", s, None)].best_so_far
                         for s in range(settings.repeats)])
+    curves[~np.isfinite(curves)] = np.nan  # task mode: no evaluation fulfilled the task yet
     figs["fig7_convergence.png"] = plots.best_so_far(
         curves, n_init=settings.n_init,
-        title=f"best J_total so far, {settings.repeats} BO runs of je")
+        title=f"best {ylabel} so far, {settings.repeats} BO runs of je")
     table = measures_table(results, reference)
     ref_stats = summarize(reference) if reference else None
     figs["figS2_measures.png"] = plots.measure_bars(
@@ -427,10 +478,12 @@ def make_report(settings: Settings, out: str | Path, results: Mapping[str, RunRe
               + (f" vs {reference_name}" if reference_name else ""))
     written = {name: str(plots.save(fig, out / name)) for name, fig in figs.items()}
 
+    muscles = list(model.muscle_names)
     columns = [("cost", "cost"), ("J_total", "J_total"), ("J_opt", "J_opt"),
                ("miss", "miss [m]")] + \
         [(k, label) for k, label in TABLE_MEASURES] + [("time_to_peak", "time to peak [1]"),
-                                                         ("duration", "duration [s]")]
+                                                         ("duration", "duration [s]")] + \
+        [(f"u_{n}", f"u {n}") for n in muscles]
     if reference:
         columns += [(f"{k}_error", f"{k} error") for k, _ in TABLE_MEASURES]
     with open(out / "tableS1.csv", "w", newline="") as f:
@@ -441,7 +494,7 @@ def make_report(settings: Settings, out: str | Path, results: Mapping[str, RunRe
     table_md = _markdown_table(table, columns)
     (out / "tableS1.md").write_text(table_md + "\n")
 
-    final = curves[:, -1]
+    final = curves[:, -1][np.isfinite(curves[:, -1])]
     stats7 = {"runs": settings.repeats, "final_mean": float(final.mean()),
               "final_sd": float(final.std()), "final_min": float(final.min()),
               "final_max": float(final.max())}
@@ -474,16 +527,18 @@ def _report_md(settings: Settings, manifest: dict, table_md: str) -> str:
         + ", ".join(f"{k} = {v}" for k, v in settings.to_dict().items()) + ".",
         "",
     ]
-    for name, caption in FIGURES.items():
+    lines += [f"Constraint mode: **{settings.constraint}**. J below is "
+              f"{J_MEANING[settings.constraint]}.", ""]
+    for name, caption in captions(settings).items():
         lines += [f"![{name}]({name})", "", f"*{caption}*", ""]
         if name.startswith("fig6"):
             lines += [f"Fig. 6 statistics: {s6['test']}: t = {s6['t']:.4g}, {p_text(s6['p'])} "
                       f"({'significant' if s6['significant'] else 'not significant'} at "
-                      f"{s6['alpha']:g}); mean J_total BO {s6['mean_bo']:.4g} "
+                      f"{s6['alpha']:g}); mean J BO {s6['mean_bo']:.4g} "
                       f"(n = {s6['n_bo']}), random testing {s6['mean_random']:.4g} "
                       f"(n = {s6['n_random']}).", ""]
         if name.startswith("fig7"):
-            lines += [f"Fig. 7: after {budget} episodes the best J_total is "
+            lines += [f"Fig. 7: after {budget} episodes the best J is "
                       f"{s7['final_mean']:.4g} +- {s7['final_sd']:.3g} (mean +- sd over "
                       f"{s7['runs']} runs; range {s7['final_min']:.4g} .. "
                       f"{s7['final_max']:.4g}).", ""]

@@ -34,7 +34,8 @@ SHORT = 0.3   # fixed episode duration of these tests [s]
 
 
 def _run(model, tmp_path, **kw):
-    kw = {"cost": "je", "iters": 3, "n_init": 3, "duration": SHORT, "fsync": False, **kw}
+    kw = {"cost": "je", "iters": 3, "n_init": 3, "duration": SHORT, "fsync": False,
+          "constraint": "penalty", **kw}  # the task mode has tests of its own (test_constrained)
     return run_experiment(model, out_dir=tmp_path, **kw)
 
 
@@ -225,9 +226,12 @@ def test_resume_checks_the_configuration(default_model, tmp_path):
     res = _run(default_model, tmp_path, iters=1, n_init=1)
     with pytest.raises(ValueError, match="seed"):
         run_experiment(default_model, cost="je", iters=2, n_init=1, duration=SHORT, seed=1,
-                       resume=res.path, fsync=False)
+                       resume=res.path, fsync=False, constraint="penalty")
+    with pytest.raises(ValueError, match="constraint"):  # the modes never mix
+        run_experiment(default_model, cost="je", iters=2, n_init=1, duration=SHORT,
+                       resume=res.path, fsync=False, constraint="task")
     again = run_experiment(default_model, cost="je", iters=3, n_init=1, duration=SHORT,
-                           resume=res.path, fsync=False)
+                           resume=res.path, fsync=False, constraint="penalty")
     assert again.n_episodes == 4 and again.n_resumed == 2
 
 

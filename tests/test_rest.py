@@ -223,7 +223,7 @@ def test_unreachable_bar_is_reported(default_model):
     fs = feasible_set(default_model, PointToManifold.for_model(default_model, bar_distance=2.0))
     p = fs.project(np.full(6, 0.5))
     assert not p.success and p.message
-    with pytest.raises(ValueError, match="no stimulation brings the hand to rest on the bar"):
+    with pytest.raises(ValueError, match="no stimulation in .* brings the hand to rest on the bar"):
         fs.heights(np.random.default_rng(0), starts=1)
 
 

@@ -20,7 +20,7 @@ from arm26 import costs
 from arm26.recording import read_run
 from arm26.run import main
 
-SMALL = ["--duration", "0.3"]
+SMALL = ["--duration", "0.3", "--constraint", "penalty"]  # the task mode: test_constrained
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
@@ -133,7 +133,7 @@ def reference_run(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("reference")
     res = run_experiment(load_model(), cost="je", iters=30, n_init=3, duration=0.3,
-                         out_dir=out, fsync=False)
+                         out_dir=out, fsync=False, constraint="penalty")
     return _sequence(res.path)
 
 

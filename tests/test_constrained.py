@@ -1,0 +1,130 @@
+"""The task mode of a run (the default): the rest posture fulfils the task, J is J_opt."""
+
+from __future__ import annotations
+
+import math
+import signal
+
+import numpy as np
+import pytest
+
+from arm26.experiment import ExperimentInterrupted, Progress, run_experiment
+from arm26.recording import read_run
+from arm26.rest import rest_postures
+from arm26.run import main
+from arm26.tasks import PointToManifold, PointToPoint
+
+SIM = {"time_cap": 3.0}
+
+
+def _run(model, tmp_path, **kw):
+    kw = {"cost": "je", "iters": 4, "n_init": 3, "fsync": False, "sim": SIM, "pool": 24, **kw}
+    return run_experiment(model, out_dir=tmp_path, **kw)
+
+
+def _episodes(path):
+    return read_run(path).episodes
+
+
+@pytest.fixture(scope="module")
+def task_run(default_model, tmp_path_factory):
+    return _run(default_model, tmp_path_factory.mktemp("task"))
+
+
+def test_every_asked_stimulation_rests_on_the_bar(task_run, default_model):
+    eps = _episodes(task_run.path)
+    cfg = read_run(task_run.path).config
+    assert cfg["constraint"]["mode"] == "task" and cfg["constraint"]["tol"] == 0.005
+    U = np.array([e["u"] for e in eps])
+    R = rest_postures(default_model, U)
+    bar = task_run.task.bar_x
+    assert R.ok.all()
+    assert np.abs(R.hand[:, 0] - bar).max() <= 0.005 + 1e-9
+    for e, x in zip(eps, R.hand[:, 0], strict=True):
+        assert e["feasible"] and e["rest_x"] == pytest.approx(x, abs=1e-9)
+
+
+def test_objective_is_j_opt_told_as_its_log(task_run):
+    eps = _episodes(task_run.path)
+    n_missed = 0
+    for e in eps:
+        assert e["rest_gap"] >= 0.0 and math.isfinite(e["miss"])
+        if e["penalised"]:
+            n_missed += e["missed"]
+            assert "y" not in e
+            continue
+        assert e["J_total"] == e["J_opt"]
+        assert e["y"] == math.log(e["J_opt"])
+        assert e["J_eq7"] == pytest.approx(e["costs"]["constraint"] + 0.01 * e["J_opt"])
+        # not missed: the movement ended within tol of the rest posture the constraint checked
+        assert e["rest_gap"] <= 0.005 and abs(e["miss"]) <= 0.01
+    assert task_run.summary()["n_missed"] == n_missed == int(task_run.missed.sum())
+    assert not task_run.penalised[task_run.best_index]
+
+
+def test_resume_gives_the_same_run(default_model, tmp_path, task_run):
+    def ctrl_c(p: Progress) -> None:
+        if p.done == 4:
+            signal.raise_signal(signal.SIGINT)
+
+    with pytest.raises(ExperimentInterrupted) as info:
+        _run(default_model, tmp_path, progress=ctrl_c)
+    again = run_experiment(default_model, resume=info.value.path, cost="je", iters=4, n_init=3,
+                           fsync=False, sim=SIM, pool=24)
+    assert again.n_resumed == 4
+    ref = _episodes(task_run.path)
+    got = _episodes(again.path)
+    assert [e["u"] for e in got] == [e["u"] for e in ref]
+    assert [e["J_total"] for e in got] == [e["J_total"] for e in ref]
+
+
+def test_random_testing_samples_the_same_feasible_set(default_model, tmp_path):
+    res = _run(default_model, tmp_path, optimizer="random", iters=2, n_init=1)
+    R = rest_postures(default_model, res.U)
+    assert R.ok.all() and np.abs(R.hand[:, 0] - res.task.bar_x).max() <= 0.005 + 1e-9
+
+
+def test_penalty_mode_keeps_eq7(default_model, tmp_path):
+    res = _run(default_model, tmp_path, constraint="penalty", iters=1, n_init=2, duration=0.2)
+    for e in _episodes(res.path):
+        c = e["costs"]
+        assert e["J_total"] == c["J_total"] == pytest.approx(c["constraint"] + 0.01 * c["J_opt"])
+        assert "rest_gap" in e and "feasible" not in e
+
+
+def test_unreachable_target_names_the_reachable_range(default_model, tmp_path):
+    task = PointToPoint(target=(2.0, 0.0))
+    with pytest.raises(ValueError, match=r"no stimulation .* brings the hand to rest at "
+                                         r"\(2\.0000, 0\.0000\).*comes to rest at x in"):
+        _run(default_model, tmp_path, task=task)
+
+
+@pytest.mark.parametrize("kw, match", [({"tol": 0.0}, "tol must be a positive"),
+                                       ({"tol": float("nan")}, "tol must be a positive"),
+                                       ({"constraint": "bar"}, "constraint must be one of")])
+def test_bad_constraint_arguments(default_model, tmp_path, kw, match):
+    with pytest.raises(ValueError, match=match):
+        _run(default_model, tmp_path, **kw)
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--tol", "0"], "--tol must be a positive"),
+    (["--weight", "0.1"], "--weight applies to --constraint penalty only"),
+    (["--constraint", "penalty", "--tol", "0.01"], "--tol applies to --constraint task only")])
+def test_cli_refuses_mixed_options(argv, match, capsys):
+    assert main(argv + ["--iters", "1", "--quiet"]) == 2
+    assert match in capsys.readouterr().err
+
+
+def test_cli_help_tells_the_modes_apart(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    assert "--constraint {task,penalty}" in out and "eq. 7 literally" in out
+
+
+def test_bar_task_for_a_swapped_model(setA_model, tmp_path):
+    task = PointToManifold.for_model(setA_model)
+    res = _run(setA_model, tmp_path, task=task, iters=1, n_init=2)
+    R = rest_postures(setA_model, res.U)
+    assert R.ok.all() and np.abs(R.hand[:, 0] - task.bar_x).max() <= 0.005 + 1e-9

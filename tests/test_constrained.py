@@ -117,8 +117,10 @@ def test_cli_refuses_mixed_options(argv, match, capsys):
 
 
 def test_cli_help_tells_the_modes_apart(capsys):
-    with pytest.raises(SystemExit):
-        main(["--help"])
+    try:
+        assert main(["--help"]) == 0
+    except SystemExit as exc:  # argparse's own exit
+        assert exc.code == 0
     out = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
     assert "--constraint {task,penalty}" in out and "eq. 7 literally" in out
 

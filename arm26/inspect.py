@@ -136,11 +136,40 @@ def plot_moment_arms(model: ArmModel, path: str) -> None:
     plt.close(fig)
 
 
+def reach_on_bar(model: ArmModel, bar_distance: float | None = None, tol: float = 0.005,
+                 samples: int = 24, seed: int = 0) -> dict:
+    """Where the arm can come to rest on the bar (the feasible set of the point-to-manifold
+    task, arm26.feasible): the lowest and highest rest heights z, their stimulations and
+    postures, and ``samples`` projected feasible rest hands."""
+    from .feasible import feasible_set
+    from .rest import rest_postures
+    from .tasks import PointToManifold
+
+    task = PointToManifold.for_model(model, bar_distance=bar_distance)
+    fs = feasible_set(model, task, tol)
+    rng = np.random.default_rng(seed)
+    z_min, z_max, u_min, u_max = fs.heights(rng)
+    S = fs.sample(rng, samples)
+    R = rest_postures(model, np.vstack([u_min, u_max, S]))
+    z0 = float(model.shoulder_xz[1])
+    return {"task": task, "bar_x": task.bar_x, "z_min": z_min, "z_max": z_max,
+            "z_min_pct_L": (z_min - z0) / model.arm_length * 100.0,
+            "z_max_pct_L": (z_max - z0) / model.arm_length * 100.0,
+            "u_min": u_min, "u_max": u_max, "q_min": R.q[0], "q_max": R.q[1],
+            "hands": R.hand[2:]}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m arm26.inspect", description=__doc__.split("\n")[0])
     ap.add_argument("model", nargs="?", help="arm MJCF (default: the packaged arm26.xml)")
     ap.add_argument("--plot", metavar="OUT.png", help="write a figure of the moment arms")
     ap.add_argument("--strict", action="store_true", help="exit with 1 if anything is flagged")
+    ap.add_argument("--reach", metavar="OUT.png", help="write a figure of where the arm can "
+                    "come to rest on the bar (bar, start posture, reachable rest segment)")
+    ap.add_argument("--bar-distance", type=float, metavar="METRES",
+                    help="bar distance from the shoulder [m] (default 0.85 L)")
+    ap.add_argument("--no-reach", action="store_true",
+                    help="skip the rest heights on the bar (a few seconds)")
     args = ap.parse_args(argv)
     try:
         model = load_model(args.model)
@@ -163,6 +192,27 @@ def main(argv: list[str] | None = None) -> int:
     if args.plot:
         plot_moment_arms(model, args.plot)
         print(f"wrote {args.plot}")
+    if not args.no_reach or args.reach:
+        try:
+            reach = reach_on_bar(model, args.bar_distance)
+        except ValueError as exc:
+            print(f"rest on the bar: {exc}")
+            return 1 if args.strict else 0
+        print(f"rest on the bar at x = {reach['bar_x']:.4f} m (within 5 mm): heights "
+              f"z = {reach['z_min']:.4f} .. {reach['z_max']:.4f} m "
+              f"({reach['z_min_pct_L']:.1f} .. {reach['z_max_pct_L']:.1f} % of L above the "
+              "shoulder)")
+        for key in ("u_min", "u_max"):
+            which = "lowest" if key == "u_min" else "highest"
+            print(f"  {which}: u = {np.round(reach[key], 4).tolist()}, q = "
+                  f"{np.round(np.rad2deg(reach['q_' + key[2:]]), 1).tolist()} deg")
+        if args.reach:
+            from . import plots
+
+            fig = plots.rest_on_bar(model, reach["task"], (reach["z_min"], reach["z_max"]),
+                                    reach["hands"], [reach["q_min"], reach["q_max"]])
+            plots.save(fig, args.reach)
+            print(f"wrote {args.reach}")
     return 1 if (args.strict and report.flags) else 0
 
 

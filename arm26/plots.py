@@ -27,7 +27,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 __all__ = ["hand_paths", "speed_profiles", "stimulations", "best_so_far", "posture", "save",
-           "new_figure", "hand_path_panels", "boxplots", "measure_bars"]
+           "new_figure", "hand_path_panels", "boxplots", "measure_bars", "rest_on_bar"]
 
 #: Size of the single-panel figures [inch].
 FIGSIZE = (6.0, 4.5)
@@ -112,6 +112,31 @@ def hand_paths(trajs: Sequence[Any], task: Any, model: Any, ax: Axes | None = No
     k = len(handles) - n                     # posture and target first, then #1, #2, ...
     order = list(range(k)) + list(range(len(handles) - 1, k - 1, -1))
     ax.legend([handles[i] for i in order], [names[i] for i in order], loc="best", fontsize=8)
+    return fig
+
+
+def rest_on_bar(model: Any, task: Any, z_range: tuple[float, float], rest_hands: np.ndarray,
+                rest_postures: Sequence[Sequence[float]] = (), ax: Axes | None = None,
+                title: str | None = None) -> Figure:
+    """Where the arm can come to rest on the bar: the bar, the start posture, the reachable
+    segment [z_min, z_max] of rest heights, sampled feasible rest hands and (optionally) the
+    lowest and highest rest postures."""
+    fig, ax = _axes(ax)
+    _draw_target(ax, task)
+    arm = posture(model)
+    ax.plot(arm[:, 0], arm[:, 1], "-o", color="0.3", lw=3, ms=5, label="start posture")
+    for k, q in enumerate(rest_postures):
+        p = posture(model, q)
+        ax.plot(p[:, 0], p[:, 1], "-o", color="C1", lw=2, ms=4, alpha=0.8,
+                label="lowest / highest rest posture" if k == 0 else None)
+    if len(rest_hands):
+        ax.plot(rest_hands[:, 0] + 0.02, rest_hands[:, 1], "<", color="C0", ms=4, alpha=0.7,
+                zorder=3, label=f"{len(rest_hands)} sampled feasible rest hands (marks)")
+    ax.plot([task.bar_x, task.bar_x], z_range, color="C3", lw=4, solid_capstyle="butt",
+            zorder=2, label=f"reachable: z = {z_range[0]:.3f} .. {z_range[1]:.3f} m")
+    ax.set(xlabel="x [m]", ylabel="z [m]", aspect="equal",
+           title=title or "rest postures on the bar")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncols=2)
     return fig
 
 

@@ -1,4 +1,4 @@
-"""python -m arm26.bench {sim,bo,record} [options]: performance figures, as ratios.
+"""python -m arm26.bench {sim,bo,record,statics} [options]: performance figures, as ratios.
 
 Every figure is measured in one process against a baseline run in the same process, because
 these machines are shared and noisy:
@@ -13,6 +13,7 @@ these machines are shared and noisy:
 * ``bo``: milliseconds per Bayesian-optimisation iteration against scikit-learn
   (arm26/bench_bo.py).
 * ``record``: recording overhead and bytes per episode (arm26/bench_record.py).
+* ``statics``: the rest-posture map against one episode's simulation (arm26/bench_statics.py).
 """
 
 from __future__ import annotations
@@ -133,7 +134,10 @@ def main(argv: list[str] | None = None) -> int:
     if what == "record":
         from .bench_record import main as record
         return record(rest)
-    print(f"unknown benchmark {what!r}; choose sim, bo or record", file=sys.stderr)
+    if what == "statics":
+        from .bench_statics import main as statics
+        return statics(rest)
+    print(f"unknown benchmark {what!r}; choose sim, bo, record or statics", file=sys.stderr)
     return 2
 
 

@@ -265,6 +265,10 @@ def _muscle_static(l_mtu, u, p, guess):
     """Static CE length by safeguarded Newton on [0, l_MTU] from ``guess`` (Brent of
     muscle.py without one) -> (l_CE, F, dF/dl_MTU, dF/du)."""
     if not (guess > 0.0 and guess < l_mtu):
+        # no warm start: the tendon about 2 % stretched is close for most states (Newton below
+        # then converges in a few steps; Brent of muscle.py if that leaves the bracket)
+        guess = l_mtu - 1.02 * p[L_SEE0]
+    if not (guess > 0.0 and guess < l_mtu):
         x = _static_l_ce(l_mtu, u, -1.0, p)
     else:
         a, b = 0.0, l_mtu  # h(a) > 0 > h(b)
@@ -507,16 +511,17 @@ def _descent_step(K, R, max_step):
 @_njit
 def _new_work(n):
     """Work arrays of one solve: F, dF/dl, dF/du, l (n), J (n, 2), T (2) = -J^T F + T0, T0,
-    hand, R (2), hand Jacobian (2, 2), Kg, K (2, 2)."""
+    hand, R (2), hand Jacobian (2, 2), Kg, K (2, 2), and flags: [0] the arrays are those of the
+    posture the solve ended at, [1] Kg was computed there."""
     return (np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, 2)), np.zeros(2),
             np.zeros(2), np.zeros(2), np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2)),
-            np.zeros((2, 2)))
+            np.zeros((2, 2)), np.zeros(2, dtype=np.int64))
 
 
 @_njit
 def _eval_at(G, P, LM, u, q, lce, W):
     """Evaluate everything at q into W; returns the _evaluate status."""
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
     st = _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jh, R, True)
     t = _fixed_force_torque(J, T0, F)
     T[0], T[1] = t[0], t[1]
@@ -532,18 +537,24 @@ def _solve(G, P, LM, u, q, lce, have_kg, opts, W):
     is slow; the muscle part of K is exact at every iteration. On return W holds the state at
     q (and its Kg, K when converged)."""
     tol, h, max_step, max_iter = opts[0], opts[1], opts[2], int(opts[3])
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
     moved = 0.0
+    fl[0] = 0
+    fl[1] = 0
     for it in range(max_iter):
         st = _eval_at(G, P, LM, u, q, lce, W)
         if st != 0:
             return _NONPHYSICAL, it
+        fresh = False
         if not have_kg or moved > 0.05 or it >= 8:
             _geometric_stiffness(G, P, q, F, T, h, Kg)
             have_kg = True
+            fresh = True
             moved = 0.0
         _assemble(Kg, J, dFdl, LM, q, K)
         if abs(R[0]) < tol and abs(R[1]) < tol:
+            fl[0] = 1
+            fl[1] = 1 if fresh else 0
             return _CONVERGED, it
         dq0, dq1 = _descent_step(K, R, max_step)
         q[0] += dq0
@@ -567,7 +578,7 @@ def _continuation(G, P, LM, u0, u, q, lce, opts, cont, W):
         span = max(span, abs(u[j] - u0[j]))
     ds_max = min(ds_max, du_max / span) if span > 0.0 else 1.0
     ds_min = ds_max / 64.0
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
     us = u0.copy()
     st, its = _solve(G, P, LM, us, q, lce, False, opts, W)
     if st != _CONVERGED:
@@ -639,10 +650,14 @@ def _finish(G, P, LM, u, q, lce, opts, W, out_f, out_R, out_hand, out_K, out_dq,
             out_eng):
     """At a solution q: forces, residual, hand, stiffness and the IFT derivatives."""
     n = P.shape[0]
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
-    st = _eval_at(G, P, LM, u, q, lce, W)
-    _geometric_stiffness(G, P, q, F, T, opts[1], Kg)
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
+    # the last solve already evaluated everything at q (and maybe Kg): do not repeat it
+    st = 0 if fl[0] == 1 else _eval_at(G, P, LM, u, q, lce, W)
+    if fl[1] != 1:
+        _geometric_stiffness(G, P, q, F, T, opts[1], Kg)
     _assemble(Kg, J, dFdl, LM, q, out_K)
+    fl[0] = 0
+    fl[1] = 0
     tl = np.zeros(2)
     _limit_torque(q, LM, tl, out_eng)
     for j in range(n):

@@ -1,0 +1,103 @@
+"""python -m arm26.bench statics: the rest-posture map's speed, as ratios against a simulation.
+
+Measured in one process (best of ``--repeat``), on ``--n`` uniform random stimulations:
+
+* the baseline: one episode of :func:`arm26.simulate` (free duration, until rest or the 5 s cap);
+* a rest posture with its derivatives, warm-started as the optimiser's constraint callbacks do
+  (a local solve from the rest posture of a stimulation 0.01 away, moved along its implicit-
+  function derivative), per stimulation when many are solved in one call, and for one
+  stimulation per call (the Python call included);
+* a rest posture from scratch (the descent from the start posture, the map's default);
+* the continuation alternative (``RestOptions(method="continuation")``).
+
+Targets (issue 10): a warm-started rest posture with derivatives <= 20 us and <= 1/1000 of one
+episode's simulation time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+
+def _best(fn, repeat: int) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main(argv: list[str] | None = None) -> int:
+    import mujoco
+
+    import arm26
+    from arm26.rest import RestOptions, rest_posture, rest_postures
+
+    ap = argparse.ArgumentParser(prog="python -m arm26.bench statics", description=__doc__)
+    ap.add_argument("--model", help="arm MJCF (default: the packaged arm26.xml)")
+    ap.add_argument("--n", type=int, default=200, help="stimulations (default 200)")
+    ap.add_argument("--episodes", type=int, default=8, help="simulated episodes (default 8)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    if min(a.n, a.episodes, a.repeat) < 1:
+        ap.error("--n, --episodes and --repeat must be >= 1")
+    model = arm26.load_model(a.model)
+    rng = np.random.default_rng(a.seed)
+    U = rng.uniform(size=(a.n, model.n_muscles))
+    near = np.clip(U + rng.normal(scale=0.01, size=U.shape), 0.0, 1.0)
+    # compile and warm everything once
+    arm26.simulate(model, U[0], duration=0.05)
+    R = rest_postures(model, U)
+    # the warm start of the optimiser's callbacks: the neighbour's rest posture moved along
+    # its implicit-function derivative
+    q0 = R.q + np.einsum("mjn,mn->mj", R.dq_du, near - U)
+    rest_postures(model, near[:2], q_init=q0[:2])
+    cont = RestOptions(method="continuation")
+    rest_postures(model, U[:2], options=cont)
+
+    t_sim = _best(lambda: [arm26.simulate(model, u) for u in U[:a.episodes]], a.repeat)
+    t_sim /= a.episodes
+    t_warm = _best(lambda: rest_postures(model, near, q_init=q0), a.repeat) / a.n
+    k = min(a.n, 50)
+    t_one = _best(lambda: [rest_posture(model, near[i], q_init=q0[i]) for i in range(k)],
+                  a.repeat) / k
+    t_cold = _best(lambda: rest_postures(model, U), a.repeat) / a.n
+    t_cont = _best(lambda: rest_postures(model, U[:k], options=cont), a.repeat) / k
+
+    print(f"arm26.bench statics  |  {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores, Python {platform.python_version()}, "
+          f"MuJoCo {mujoco.__version__}; best of {a.repeat}")
+    print(f"model {model.path}; {a.n} uniform random u (seed {a.seed}), warm starts from the "
+          "first-order prediction from a u 0.01 away")
+    print()
+    print(f"  {'':58s} {'us':>10s} {'/ episode':>10s} {'target':>16s}")
+    rows = [("simulate, one episode (baseline)", t_sim, ""),
+            ("rest posture + derivatives, warm, per u in a batch call", t_warm,
+             "<= 20 us, 1/1000"),
+            ("rest posture + derivatives, warm, one u per call", t_one, ""),
+            ("rest posture from scratch (descent from the start)", t_cold, ""),
+            ("rest posture by continuation (the alternative)", t_cont, "")]
+    for label, t, target in rows:
+        print(f"  {label:58s} {t * 1e6:10.1f} {t / t_sim:10.2e} {target:>16s}")
+    met_abs = t_warm * 1e6 <= 20.0
+    met_rel = t_warm / t_sim <= 1e-3
+    print()
+    print(f"  warm rest posture: {t_warm * 1e6:.1f} us ({'met' if met_abs else 'MISSED'} "
+          f"<= 20 us); 1/{t_sim / t_warm:.0f} of an episode ({'met' if met_rel else 'MISSED'} "
+          "<= 1/1000)")
+    return 0 if (met_abs and met_rel) else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    from ._cli import run as _run_cli
+
+    _run_cli(lambda: main(sys.argv[1:]))

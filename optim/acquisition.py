@@ -306,7 +306,7 @@ def maximize_constrained(
     fun: Callable[[np.ndarray, int], tuple[np.ndarray, ...]],
     con: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     starts: np.ndarray,
-    polish: int = 6,
+    polish: int = 4,
     maxiter: int = 40,
     ftol: float = 1e-9,
     restore_steps: int = 30,
@@ -314,13 +314,16 @@ def maximize_constrained(
     """Maximise ``fun`` over [0, 1]^d subject to ``con(u) <= 0`` from feasible ``starts``.
 
     ``fun(U, order)`` is vectorised like the UCB (order 0: values (m,); 1: values and gradients
-    (m, d)); ``con(U)`` returns g (m, k) and the Jacobians (m, k, d).  Every start must be
-    feasible (the caller's sampler guarantees it).  Method:
+    (m, d); 2: also Hessians (m, d, d), used once for scaling); ``con(U)`` returns g (m, k) and
+    the Jacobians (m, k, d).  Every start must be feasible (the caller's sampler guarantees it).
+    Method:
 
     1. the acquisition at all starts, one batched call;
     2. the ``polish`` best starts are polished by SLSQP (scipy's, analytic gradients and
        constraint Jacobians, box bounds), all of them in lockstep: each round is one batched
-       acquisition call and one batched constraint call for every start that needs a new point;
+       acquisition call and one batched constraint call for every start that needs a new point.
+       SLSQP sees the objective divided by its typical curvature at those starts and each
+       constraint divided by the median norm of its gradient there (scale-free tolerances);
     3. an end point with some g > 0 (SLSQP meets constraints only to its tolerance) is pulled
        back by bisection on the segment from its (feasible) start, ``restore_steps`` halvings,
        keeping the feasible side;
@@ -345,16 +348,26 @@ def maximize_constrained(
     def scaled(U: np.ndarray, o: int) -> tuple[np.ndarray, ...]:
         return tuple(np.asarray(v, dtype=float) / scale for v in fun(U, o))
 
+    # each constraint in units of distance (in u): divided by the median norm of its gradient at
+    # the polished starts, so SLSQP's absolute tolerances mean the same whatever units g has
+    dg0 = _finite_constraints(*con(starts[order]))[1]
+    cscale = np.median(np.linalg.norm(dg0, axis=2), axis=0)
+    cscale = np.where(np.isfinite(cscale) & (cscale > 0.0), cscale, 1.0)
+
+    def con_scaled(U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        g, dg = _finite_constraints(*con(U))
+        return g / cscale, dg / cscale[:, None]
+
     kernel = _slsqp_kernel()
     if kernel is not None:
-        ends, end_vals, rounds, n_evals = _slsqp_lockstep(
-            kernel, scaled, con, starts[order], maxiter, ftol
+        ends, rounds, n_evals = _slsqp_lockstep(
+            kernel, scaled, con_scaled, starts[order], maxiter, ftol
         )
     else:  # scipy without the kernel (tested by disabling it)
-        ends, end_vals, rounds, n_evals = _slsqp_sequential(
-            scaled, con, starts[order], maxiter, ftol
+        ends, rounds, n_evals = _slsqp_sequential(
+            scaled, con_scaled, starts[order], maxiter, ftol
         )
-    end_vals = end_vals * scale
+    end_vals = np.asarray(fun(ends, 0), dtype=float)
     g = con(ends)[0]
     ok = np.all(g <= 0.0, axis=1)
     n_bad = int((~ok).sum())
@@ -396,7 +409,7 @@ def _slsqp_lockstep(
     x0: np.ndarray,
     maxiter: int,
     ftol: float,
-) -> tuple[np.ndarray, np.ndarray, int, int]:
+) -> tuple[np.ndarray, int, int]:
     """SLSQP from every row of x0, advanced together by scipy's reverse-communication kernel.
 
     Each instance follows exactly the protocol of ``scipy.optimize.minimize(method="SLSQP")``:
@@ -467,13 +480,12 @@ def _slsqp_lockstep(
                     r["f"], r["d"] = float(-a[j]), -g[j].copy()
                 else:
                     r["grad"], r["C"] = -da[j].copy(), np.asfortranarray(-dg[j])
-    ends = np.clip(np.array([r["x"] for r in runs]), 0.0, 1.0)
-    return ends, np.asarray(fun(ends, 0), dtype=float), rounds, n_evals
+    return np.clip(np.array([r["x"] for r in runs]), 0.0, 1.0), rounds, n_evals
 
 
 def _slsqp_sequential(
     fun: Callable, con: Callable, x0: np.ndarray, maxiter: int, ftol: float
-) -> tuple[np.ndarray, np.ndarray, int, int]:
+) -> tuple[np.ndarray, int, int]:
     """The same solves one after another through the public ``scipy.optimize.minimize``."""
     from scipy.optimize import minimize
 
@@ -493,4 +505,4 @@ def _slsqp_sequential(
                        constraints=[cons], options={"maxiter": maxiter, "ftol": ftol})
         ends[i] = np.clip(res.x, 0.0, 1.0)
         n_evals += int(res.nfev)
-    return ends, np.asarray(fun(ends, 0), dtype=float), 0, n_evals
+    return ends, 0, n_evals

@@ -417,3 +417,30 @@ def test_sequential_slsqp_path_agrees_with_the_lockstep_one(monkeypatch):
     for res in (lock, seq):
         assert band6().feasible(bo._from_unit(res.x[None, :]))[0]
     assert seq.value == pytest.approx(lock.value, abs=1e-6)
+
+
+@pytest.mark.parametrize("factor", [1e-6, 1e6])
+def test_constrained_maximum_does_not_depend_on_the_units_of_g(factor):
+    """g and factor * g define the same set: same maximum, about the same work (SLSQP sees
+    g / |grad g|, so its absolute tolerances do not depend on the units of g)."""
+    bo = BayesianOptimizer(UNIT6, seed=1, constraints=band6())
+    _run(bo, 20)
+    gp, _ = bo._fit()
+    from optim.acquisition import ucb
+
+    def acq(u, order):
+        return ucb(gp, u, bo.beta, order=order, exact_hessian=False)
+
+    def con_scaled(U):
+        g, dg = bo._unit_constraints(U)
+        return factor * g, factor * dg
+
+    starts = np.vstack([bo._to_unit(band6().sample(np.random.default_rng(4), 30)),
+                        bo._best_unit()])
+    ref = maximize_constrained(acq, bo._unit_constraints, starts)
+    res = maximize_constrained(acq, con_scaled, starts)
+    assert band6().feasible(bo._from_unit(res.x[None, :]))[0]
+    assert res.value == pytest.approx(ref.value, abs=1e-7)
+    # and at about the same cost (without the scaling, g * 1e6 took 2.7x the evaluations in
+    # one of three GP states measured)
+    assert res.n_evals <= 1.3 * ref.n_evals

@@ -310,6 +310,7 @@ def maximize_constrained(
     maxiter: int = 40,
     ftol: float = 1e-9,
     restore_steps: int = 30,
+    margin: float = 1e-8,
 ) -> ConstrainedMaxResult:
     """Maximise ``fun`` over [0, 1]^d subject to ``con(u) <= 0`` from feasible ``starts``.
 
@@ -324,9 +325,10 @@ def maximize_constrained(
        acquisition call and one batched constraint call for every start that needs a new point.
        SLSQP sees the objective divided by its typical curvature at those starts and each
        constraint divided by the median norm of its gradient there (scale-free tolerances);
-    3. an end point with some g > 0 (SLSQP meets constraints only to its tolerance) is pulled
-       back by bisection on the segment from its (feasible) start, ``restore_steps`` halvings,
-       keeping the feasible side;
+    3. an end point with some g > 0 (SLSQP meets constraints only to its tolerance, and is
+       given them tightened by ``margin``, a distance in u) is restored (:func:`_restore`):
+       Gauss-Newton steps onto the violated constraints, else bisection on the segment from its
+       (feasible) start, ``restore_steps`` halvings, keeping the feasible side;
     4. the result is the best, by acquisition value, of the feasible end points and *all*
        starts, so it is always feasible and never worse than the best start.
     """
@@ -355,8 +357,10 @@ def maximize_constrained(
     cscale = np.where(np.isfinite(cscale) & (cscale > 0.0), cscale, 1.0)
 
     def con_scaled(U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # tightened by `margin` (a distance in u): SLSQP meets an active constraint only to its
+        # tolerance, and a point a hair outside is not feasible
         g, dg = _finite_constraints(*con(U))
-        return g / cscale, dg / cscale[:, None]
+        return g / cscale + margin, dg / cscale[:, None]
 
     kernel = _slsqp_kernel()
     if kernel is not None:
@@ -374,7 +378,7 @@ def maximize_constrained(
     source = np.array(["polished"] * ends.shape[0], dtype=object)
     if n_bad and restore_steps > 0:
         bad = np.flatnonzero(~ok)
-        pulled = _pull_back(con, starts[order][bad], ends[bad], restore_steps)
+        pulled = _restore(con, starts[order][bad], ends[bad], restore_steps)
         ends[bad] = pulled
         end_vals[bad] = np.asarray(fun(pulled, 0), dtype=float)
         ok[bad] = True  # the bisection keeps the feasible side of every segment
@@ -383,6 +387,34 @@ def maximize_constrained(
         if end_vals[i] > best[0]:
             best = (float(end_vals[i]), ends[i].copy(), str(source[i]))
     return ConstrainedMaxResult(best[1], best[0], best[2], int(order.size), rounds, n_evals, n_bad)
+
+
+def _restore(con: Callable, inside: np.ndarray, outside: np.ndarray, steps: int) -> np.ndarray:
+    """Feasible points next to the infeasible ``outside`` rows (``inside``: their feasible starts).
+
+    First up to three Gauss-Newton steps on the violated constraints, each aiming a distance
+    1e-9, 1e-7, 1e-5 (in u) inside, kept where they end feasible (SLSQP's ends are typically out
+    by ~1e-12, so one step suffices and moves ~1e-9); the rows still infeasible get the bisection
+    of :func:`_pull_back` towards their start.
+    """
+    x = outside.copy()
+    todo = np.arange(x.shape[0])
+    for depth in (1e-9, 1e-7, 1e-5):
+        g, dg = _finite_constraints(*con(x[todo]))
+        viol = g > 0.0
+        norm2 = np.einsum("mkd,mkd->mk", dg, dg)
+        norm = np.sqrt(norm2)
+        # the violated constraints' Newton corrections, summed (few constraints are active)
+        step = np.where(viol & (norm2 > 0.0), (g + depth * norm) / np.where(norm2 > 0, norm2, 1.0),
+                        0.0)
+        trial = np.clip(x[todo] - np.einsum("mk,mkd->md", step, dg), 0.0, 1.0)
+        ok = np.all(con(trial)[0] <= 0.0, axis=1)
+        x[todo[ok]] = trial[ok]
+        todo = todo[~ok]
+        if todo.size == 0:
+            return x
+    x[todo] = _pull_back(con, inside[todo], outside[todo], steps)
+    return x
 
 
 def _pull_back(con: Callable, inside: np.ndarray, outside: np.ndarray, steps: int) -> np.ndarray:

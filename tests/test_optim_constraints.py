@@ -444,3 +444,26 @@ def test_constrained_maximum_does_not_depend_on_the_units_of_g(factor):
     # and at about the same cost (without the scaling, g * 1e6 took 2.7x the evaluations in
     # one of three GP states measured)
     assert res.n_evals <= 1.3 * ref.n_evals
+
+
+def test_restore_moves_an_end_a_hair_outside_only_a_hair():
+    """Ends just outside the curved band come back by a Gauss-Newton step (moving ~1e-9), not
+    by bisection towards their starts (which on a curved band can land far away)."""
+    from optim.acquisition import _restore
+
+    c = band6()
+    rng = np.random.default_rng(8)
+    inside = c.sample(rng, 20)
+    edge = c.sample(rng, 20)
+    v, J = h_curved(edge)
+    # move each point onto the edge h = +-tol, then 1e-11 beyond it, along grad h
+    sign = np.where(v >= 0, 1.0, -1.0)
+    for _ in range(5):
+        v, J = h_curved(edge)
+        edge = edge - ((v - sign * TOL) / (J**2).sum(axis=1))[:, None] * J
+    v, J = h_curved(edge)
+    out = edge + (sign * 1e-11 / np.sqrt((J**2).sum(axis=1)))[:, None] * J
+    assert not c.feasible(out).any()
+    back = _restore(c.evaluate, inside, out, 30)
+    assert c.feasible(back).all()
+    assert np.abs(back - out).max() < 1e-6

@@ -190,10 +190,15 @@ class BayesianOptimizer(BoxOptimizer):
         design = None
         if self.constraints is not None and n_design:
             # the initial design (of this call) from the feasible sampler, in one call
-            design = self._to_unit(self._feasible_draw(n_design))
+            design = self._feasible_draw(n_design)
         for j in range(q):
+            if design is not None and j < n_design:
+                # the sampler's point itself (a round trip through u could move it by an ulp)
+                pending.append(self._to_unit(design[j]))
+                out[j] = design[j]
+                continue
             if self.n_told + j < self.n_init or self.n_told == 0:
-                u = self._rng.random(self.dim) if design is None else design[j]
+                u = self._rng.random(self.dim)
             else:
                 if base is None:
                     base, yfit = self._fit()
@@ -266,30 +271,48 @@ class BayesianOptimizer(BoxOptimizer):
         solve and the fallback rule; the result is re-checked here.
         """
         starts = self._to_unit(self.constraints.draw(self._rng, self.restarts, self.bounds))
-        if best is not None and self.constraints.feasible(self._from_unit(best[None, :]))[0]:
+        if best is not None:
             starts = np.vstack([starts, best])
+        starts = np.clip(starts, 0.0, 1.0)
+        # feasible as the optimiser will return them (x -> u -> x may move a point by an ulp;
+        # an infeasible incumbent is no start)
+        starts = starts[self._feasible_unit(starts)]
         if starts.shape[0] == 0:
             raise ValueError(
                 f"{self.constraints.name}: sample(rng, {self.restarts}) returned no point and "
                 "no feasible point has been told: no feasible start for the acquisition"
             )
-        starts = np.clip(starts, 0.0, 1.0)
         res = maximize_constrained(
             lambda u, order: acq(u, order), self._unit_constraints, starts, polish=self.polish
         )
         u = np.clip(res.x, 0.0, 1.0)
-        if not self.constraints.feasible(self._from_unit(u[None, :]))[0]:  # pragma: no cover
-            raise RuntimeError(f"{self.constraints.name}: internal error, infeasible proposal")
+        source = res.source
+        if not self._feasible_unit(u[None, :])[0]:
+            # only possible if fun is not deterministic (e.g. warm-start state changing its
+            # bits): fall back to the best start, by acquisition value, that is still feasible
+            ok = self._feasible_unit(starts)
+            if not ok.any():
+                raise ValueError(
+                    f"{self.constraints.name}: fun is not deterministic - points it called "
+                    "feasible are infeasible when evaluated again"
+                )
+            cand = starts[ok]
+            u = cand[int(np.argmax(acq(cand, 0)))].copy()
+            source = "start (re-check)"
         self.last_ask_info["acquisition"] = {
             "value": float(res.value),
             "n_evals": int(res.n_evals),
             "rounds": int(res.n_rounds),
-            "source": res.source,
+            "source": source,
             "n_starts": int(starts.shape[0]),
             "n_polished": int(res.n_polished),
             "n_infeasible_ends": int(res.n_infeasible_ends),
         }
         return u
+
+    def _feasible_unit(self, U: np.ndarray) -> np.ndarray:
+        """Feasibility mask of unit points, evaluated at exactly the x an ask would return."""
+        return self.constraints.feasible(self._from_unit(U))
 
     def _best_unit(self) -> np.ndarray | None:
         x = self.best_x

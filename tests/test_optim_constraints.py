@@ -474,3 +474,31 @@ def test_restore_moves_an_end_a_hair_outside_only_a_hair():
     back = _restore(c.evaluate, inside, out, 30)
     assert c.feasible(back).all()
     assert np.abs(back - out).max() < 1e-6
+
+
+def test_feasible_asks_in_a_box_other_than_the_unit_cube():
+    """Bounds [-1, 3] x [10, 10.5] x ...: the constraints live in the original coordinates and
+    every ask (design, BO, batches) is feasible there, bit for bit as returned."""
+    lo = np.array([-1.0, 10.0, 0.0, -5.0, 2.0, 0.3])
+    width = np.array([4.0, 0.5, 1.0, 10.0, 3.0, 0.01])
+    bounds = np.stack([lo, lo + width], axis=1)
+
+    def h(X):
+        v, J = h_curved((X - lo) / width)
+        return v, J / width
+
+    c = band(h, bounds, TOL, name="scaled band")
+
+    def f(x):
+        return hartmann6((np.asarray(x) - lo) / width)
+
+    bo = BayesianOptimizer(bounds, seed=0, n_init=5, constraints=c)
+    asked = []
+    for _ in range(14):
+        x = bo.ask()
+        asked.append(x)
+        bo.tell(x, f(x))
+    asked = np.array(asked)
+    assert c.feasible(asked).all()
+    assert c.feasible(bo.ask_batch(2)).all()
+    assert np.all((asked >= bounds[:, 0]) & (asked <= bounds[:, 1]))

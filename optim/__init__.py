@@ -1,4 +1,5 @@
-"""Black-box optimisers over a box: GP-UCB Bayesian optimisation and random search.
+"""Black-box optimisers over a box: GP-UCB Bayesian optimisation and random search, optionally
+with known constraints g(x) <= 0 and a feasible sampler (:class:`optim.Constraints`).
 
 Knows nothing of the arm (imports nothing from ``arm26``).  See docs/optim.md.
 """

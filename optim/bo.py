@@ -174,7 +174,8 @@ class BayesianOptimizer(BoxOptimizer):
         which pushes the next points away from the pending ones; ``"min"`` / ``"mean"`` the best /
         mean told value; ``"believer"`` the GP mean at the point (kriging believer).  Proposals
         are uniform while fewer than ``n_init`` points are told or pending (as in :meth:`ask`),
-        and they count as pending for the proposals after them.
+        and they count as pending for the proposals after them.  With constraints the design
+        proposals of one call come from one ``sample`` call, and every proposal is feasible.
         """
         q = _validate_q(q)
         if lie not in _LIES:

@@ -281,13 +281,47 @@ class ConstrainedMaxResult(NamedTuple):
     n_infeasible_ends: int  # SLSQP end points that violated g <= 0 (restored or dropped)
 
 
+_KERNEL: list = []  # [kernel or None], decided on first use
+
+
 def _slsqp_kernel() -> Callable | None:
-    """scipy's reverse-communication SLSQP step (scipy >= 1.16), or None if unavailable."""
-    try:
-        from scipy.optimize._slsqplib import slsqp
-    except ImportError:  # pragma: no cover - older or newer scipy: the sequential path
-        return None
-    return slsqp
+    """scipy's reverse-communication SLSQP step (scipy >= 1.16), or None if unavailable.
+
+    It is a private scipy routine, so on first use it is tried on a small problem with a known
+    answer (min (x0 - 0.3)^2 + (x1 - 0.6)^2 subject to x0 + x1 <= 0.5 in the unit square:
+    (0.1, 0.4)); if it is missing, its signature changed or the answer is wrong, the public
+    sequential path is used and a RuntimeWarning says so.
+    """
+    if not _KERNEL:
+        kernel = None
+        try:
+            from scipy.optimize._slsqplib import slsqp as kernel
+
+            target = np.array([0.3, 0.6])
+
+            def f(U: np.ndarray, order: int) -> tuple[np.ndarray, ...]:
+                r = U - target
+                val, grad = -(r**2).sum(axis=1), -2.0 * r
+                return (val,) if order == 0 else (val, grad)
+
+            def c(U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                return (U.sum(axis=1) - 0.5)[:, None], np.ones((U.shape[0], 1, 2))
+
+            x = _slsqp_lockstep(kernel, f, c, np.array([[0.9, 0.9], [0.0, 0.1]]), 50, 1e-12)[0]
+            if not np.allclose(x, [[0.1, 0.4], [0.1, 0.4]], atol=1e-6):
+                raise ValueError(f"probe ended at {x.tolist()}")
+        except Exception as exc:  # any failure means: do not use it
+            import warnings
+
+            warnings.warn(
+                f"optim: scipy's SLSQP kernel is unusable here ({type(exc).__name__}: {exc}); "
+                "constrained asks run their SLSQP solves one after another (slower)",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            kernel = None
+        _KERNEL.append(kernel)
+    return _KERNEL[0]
 
 
 def _finite_constraints(g: np.ndarray, dg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

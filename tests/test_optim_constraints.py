@@ -502,3 +502,20 @@ def test_feasible_asks_in_a_box_other_than_the_unit_cube():
     assert c.feasible(asked).all()
     assert c.feasible(bo.ask_batch(2)).all()
     assert np.all((asked >= bounds[:, 0]) & (asked <= bounds[:, 1]))
+
+
+def test_an_unusable_slsqp_kernel_is_detected_and_reported(monkeypatch):
+    import scipy.optimize._slsqplib as slsqplib
+
+    import optim.acquisition as acquisition
+
+    def broken(*args):
+        raise TypeError("signature changed")
+
+    monkeypatch.setattr(acquisition, "_KERNEL", [])
+    monkeypatch.setattr(slsqplib, "slsqp", broken)
+    with pytest.warns(RuntimeWarning, match="one after another"):
+        assert acquisition._slsqp_kernel() is None
+    monkeypatch.setattr(acquisition, "_KERNEL", [])
+    monkeypatch.undo()
+    assert acquisition._slsqp_kernel() is not None

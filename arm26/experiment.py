@@ -291,7 +291,11 @@ def _check_duration(duration: Any) -> float | None:
     return d
 
 
-def _constraint_config(constraint: str, tol: float, pool: int) -> dict:
+#: How a task-mode run tells J_opt to the GP: "log" (default) or "none" (J_opt itself).
+TRANSFORMS = ("log", "none")
+
+
+def _constraint_config(constraint: str, tol: float, pool: int, transform: str = "log") -> dict:
     if constraint not in CONSTRAINT_MODES:
         raise ValueError(f"constraint must be one of {', '.join(CONSTRAINT_MODES)}, got "
                          f"{constraint!r}")
@@ -300,9 +304,12 @@ def _constraint_config(constraint: str, tol: float, pool: int) -> dict:
     tol = float(tol)
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a positive distance [m], got {tol!r}")
+    if transform not in TRANSFORMS:
+        raise ValueError(f"transform must be one of {', '.join(TRANSFORMS)}, got {transform!r}")
     return {"mode": "task", "tol": tol, "pool": _check_int("pool", pool, 1),
             "objective": "J_opt of stimulations whose rest posture fulfils the task within tol",
-            "told": "log(J_opt)", "missed": "rest_gap > tol: penalty"}
+            "told": "log(J_opt)" if transform == "log" else "J_opt",
+            "missed": "rest_gap > tol: penalty"}
 
 
 def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: int,
@@ -424,10 +431,12 @@ def _evaluate(key: str, traj: Trajectory, task: Task, config: dict, st: _State,
         missed = (config["duration"] is None
                   and not (out.get("rest_gap", math.inf) <= tol and out["feasible"]))
         out["missed"] = bool(missed)
-        if missed:
+        if missed or not (math.isfinite(raw) and raw >= 0):
             raw_y = math.nan
-        else:
-            raw_y = math.log(max(raw, 1e-300)) if math.isfinite(raw) and raw >= 0 else math.nan
+        elif config["constraint"].get("told") == "J_opt":
+            raw_y = raw
+        else:  # J_opt spans decades over the feasible set: the GP models its logarithm
+            raw_y = math.log(max(raw, 1e-300))
     else:
         missed = False
         raw_y = raw
@@ -780,6 +789,7 @@ def run_experiment(
     constraint: str = "task",
     tol: float = DEFAULT_TOL,
     pool: int = DEFAULT_POOL,
+    transform: str = "log",
 ) -> RunResult:
     """Run one optimisation (module docstring) and record it; returns a :class:`RunResult`.
 
@@ -809,6 +819,7 @@ def run_experiment(
             "penalty": the paper's eq. 7 literally, J_total = task term + weight * J_opt.
         tol: the task tolerance of the "task" mode [m] (default 5 mm).
         pool: number of feasible points BO draws its initial design and restarts from.
+        transform: task mode: what the GP is told, "log" (log J_opt, default) or "none".
 
     Raises:
         ValueError: a bad argument (the message names it), or a resume file whose recorded
@@ -831,7 +842,7 @@ def run_experiment(
     task = PointToManifold.for_model(model) if task is None else task
     config = _make_config(model, task, key, optimizer, iters, n_init, beta, restarts, seed,
                           duration, batch_size, chunk, _check_sim(sim), dict(cost_options or {}),
-                          _constraint_config(constraint, tol, pool))
+                          _constraint_config(constraint, tol, pool, transform))
     json.loads(_dumps(config))  # JSON-able, else TypeError now rather than mid-run
     if resume is not None:
         return _execute(model, task, config, Path(resume), progress, fsync, resume=True)

@@ -334,6 +334,9 @@ def feasible_set(model: ArmModel, task, tol: float = DEFAULT_TOL) -> FeasibleSet
     return FeasibleSet(model, task, tol)
 
 
+_POOLS: dict[tuple, tuple[np.ndarray, RestPostures]] = {}
+
+
 class TaskConstraint:
     """The feasible set in the shape the optimisers take (``optim.Constraints(fun, sample)``).
 
@@ -369,11 +372,16 @@ class TaskConstraint:
     @property
     def pool(self) -> np.ndarray:
         if self._pool is None:
-            rng = np.random.default_rng([self.seed, 0x7EA5])
-            self._pool = self.fs.sample(rng, self.pool_size)
-            if not len(self._pool):
-                raise ValueError(_unreachable_message(self.fs, reach=True))
-            self.add_anchors(self._pool)
+            key = (self.fs.model.sha256, self.fs.kind, tuple(self.fs.target), self.fs.tol,
+                   self.seed, self.pool_size)
+            if key not in _POOLS:  # a pure function of the key: computed once per process
+                rng = np.random.default_rng([self.seed, 0x7EA5])
+                S = self.fs.sample(rng, self.pool_size)
+                if not len(S):
+                    raise ValueError(_unreachable_message(self.fs, reach=True))
+                _POOLS[key] = (S, rest_postures(self.fs.model, S))
+            self._pool, rest = _POOLS[key]
+            self.add_anchors(self._pool, rest)
         return self._pool
 
     def add_anchors(self, U, rest: RestPostures | None = None) -> None:

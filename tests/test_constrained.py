@@ -130,3 +130,38 @@ def test_bar_task_for_a_swapped_model(setA_model, tmp_path):
     res = _run(setA_model, tmp_path, task=task, iters=1, n_init=2)
     R = rest_postures(setA_model, res.U)
     assert R.ok.all() and np.abs(R.hand[:, 0] - task.bar_x).max() <= 0.005 + 1e-9
+
+
+# -- the study in the task mode --------------------------------------------------------------
+
+
+def test_study_settings_and_captions_per_mode():
+    from arm26 import study
+
+    with pytest.raises(ValueError, match="weight applies to the penalty mode"):
+        study.Settings(weight=0.001)
+    with pytest.raises(ValueError, match="tol must be a positive"):
+        study.Settings(tol=0.0)
+    with pytest.raises(ValueError, match="constraint must be"):
+        study.Settings(constraint="bar")
+    task = study.captions(study.Settings())
+    assert "J_opt of every evaluation that fulfilled the task" in task["fig6_random_vs_bo.png"]
+    assert "best J_opt so far" in task["fig7_convergence.png"]
+    pen = study.captions(study.Settings(constraint="penalty"))
+    assert "J_total of every evaluation" in pen["fig6_random_vs_bo.png"]
+
+
+@pytest.mark.slow
+def test_tiny_task_mode_study(tmp_path):
+    """The study in the task mode end to end: every best movement rests on the bar."""
+    import json
+
+    from arm26.paper import main as paper
+
+    out = tmp_path / "study"
+    assert paper(["--out", str(out), "--iters", "3", "--init", "2", "--repeats", "2",
+                  "--compare", "2", "--time-cap", "3", "--quiet", "--jobs", "2"]) == 0
+    manifest = json.loads((out / "study.json").read_text())
+    assert manifest["settings"]["constraint"] == "task"
+    for row in manifest["tableS1"]:
+        assert row["miss"] is not None and row["miss"] <= 0.01

@@ -18,10 +18,12 @@ from arm26.recording import read_run
 from arm26.study import Settings, plan, run_path
 
 #: A tiny study: 2 + 2 episodes per run, movements capped at 0.3 s.
+#: (penalty mode: 0.3 s movements never arrive at their rest posture; the task mode's study is
+#: tested in test_constrained.py)
 TINY = ["--iters", "2", "--init", "2", "--repeats", "2", "--compare", "2", "--time-cap", "0.3",
-        "--fixed-duration", "0.3", "--quiet"]
+        "--fixed-duration", "0.3", "--quiet", "--constraint", "penalty"]
 TINY_SETTINGS = Settings(iters=2, n_init=2, repeats=2, compare=2, time_cap=0.3,
-                         fixed_duration=0.3)
+                         fixed_duration=0.3, constraint="penalty")
 
 
 def test_plan_of_the_paper():
@@ -204,9 +206,10 @@ def test_interrupted_study_continues(tmp_path):
     import warnings
 
     args = ["--iters", "60", "--init", "2", "--repeats", "2", "--compare", "2", "--time-cap",
-            "0.3", "--fixed-duration", "0.3", "--quiet", "--shard", "0/22"]
+            "0.3", "--fixed-duration", "0.3", "--quiet", "--shard", "0/22",
+            "--constraint", "penalty"]
     settings = Settings(iters=60, n_init=2, repeats=2, compare=2, time_cap=0.3,
-                        fixed_duration=0.3)
+                        fixed_duration=0.3, constraint="penalty")
     first = plan(settings)[0]
     out = tmp_path / "cut"
     env = {**os.environ, "MPLBACKEND": "Agg"}
@@ -239,11 +242,13 @@ def test_quick_study_bo_beats_random_testing(tmp_path):
     """--quick (26 runs of 10 + 40 episodes): the paper's Fig. 6 finding already holds, BO's
     evaluations are significantly better than random testing's; Fig. 7's best-so-far falls."""
     out = tmp_path / "quick"
-    assert main(["--out", str(out), "--quick", "--jobs", "2", "--quiet"]) == 0
+    assert main(["--out", str(out), "--quick", "--jobs", "2", "--quiet", "--constraint",
+                 "penalty"]) == 0
     manifest = json.loads((out / "study.json").read_text())
     s6 = manifest["fig6"]
     assert s6["significant"] and s6["mean_bo"] < 0.5 * s6["mean_random"]
-    curves = [read_run(run_path(out, r)).episodes for r in plan(Settings(**study_quick()))
+    curves = [read_run(run_path(out, r)).episodes
+              for r in plan(Settings(**study_quick(), constraint="penalty"))
               if "fig7" in r.used_by]
     for eps in curves:
         J = np.minimum.accumulate([e["J_total"] for e in eps])

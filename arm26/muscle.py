@@ -52,8 +52,15 @@ STANDARD_SETS: dict[str, dict[str, float]] = {
 ACTIVATION_DEFAULTS: dict[str, float] = dict(m_act=11.3, c_eta=1.37e-4 * 5.27e4, k_act=2.9,
                                              nu_act=3.0, q0=0.005)
 
+#: Upper clamp of the relative CE length inside the Hatze map (spec 2.1 [P]): rho is singular at
+#: lambda = k = 2.9.
+HATZE_LAMBDA_MAX = 2.5
+
 #: Physical range of every parameter, (low, high, low_inclusive, high_inclusive). Loading a model
 #: with a value outside its range fails with a ValueError that names the muscle and the range.
+#: Each range keeps the equations finite over all of it (tests/test_params.py checks both ends);
+#: :data:`RANGE_REASONS` says why the ends that the physics needs are excluded, and
+#: :func:`_check_combinations` refuses the few combinations of in-range values that break it.
 PARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "F_max": (0.0, 1e5, False, True), "l_CEopt": (0.0, 1.0, False, True),
     "l_SEE0": (0.0, 1.0, False, True),
@@ -64,9 +71,9 @@ PARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "L_PEE0": (0.0, 2.0, False, False), "nu_PEE": (1.0, 5.0, True, True),
     "F_PEE_rel": (0.0, 10.0, False, True), "dU_SEEnll": (0.0, 0.5, False, True),
     "dU_SEEl": (0.0, 0.5, False, True), "dF_SEE0_rel": (0.0, 2.0, False, True),
-    "D_SE": (0.0, 5.0, True, True), "R_SE": (0.0, 1.0, False, False),
+    "D_SE": (0.0, 5.0, False, True), "R_SE": (0.0, 1.0, False, False),
     "m_act": (0.0, 100.0, False, True), "c_eta": (0.0, 100.0, False, True),
-    "k_act": (1.0, 10.0, False, True), "nu_act": (0.0, 10.0, False, True),
+    "k_act": (HATZE_LAMBDA_MAX, 10.0, False, True), "nu_act": (0.0, 10.0, False, True),
     "q0": (0.0, 0.5, False, False),
 }
 
@@ -85,9 +92,14 @@ NU_PEE, R_SE = _I["nu_PEE"], _I["R_SE"]
 M_ACT, C_ETA, K_ACT, NU_ACT, Q0 = (_I[k] for k in ACTIVATION_PARAMS)
 L_PEE0_ABS, K_PEE, D_SEMAX, L_SEENLL, NU_SEE, K_SEENL, K_SEEL, DF_SEE0 = (_I[k] for k in DERIVED)
 
-#: Upper clamp of the relative CE length inside the Hatze map (spec 2.1 [P]): rho is singular at
-#: lambda = k = 2.9.
-HATZE_LAMBDA_MAX = 2.5
+#: Why an end of a range is where it is (where the physics, not plausibility, sets it); quoted by
+#: the error message.
+RANGE_REASONS: dict[str, str] = {
+    "D_SE": "D_SE = 0 removes the serial damper: the eccentric root of the v_CE quadratic "
+            "divides by C2 = 0 (spec 1.4)",
+    "k_act": f"Hatze's rho = c*eta*(k - 1)*lambda/(k - lambda) is singular at lambda = k; "
+             f"lambda reaches HATZE_LAMBDA_MAX = {HATZE_LAMBDA_MAX:g}, so k must exceed it",
+}
 
 
 def _derived(row: np.ndarray) -> None:
@@ -112,8 +124,28 @@ def _check_range(muscle: str, name: str, value: float) -> None:
     ok = (value >= lo if lo_in else value > lo) and (value <= hi if hi_in else value < hi)
     if not (math.isfinite(value) and ok):
         interval = f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
+        why = f" ({RANGE_REASONS[name]})" if name in RANGE_REASONS else ""
         raise ValueError(f"muscle {muscle!r}: parameter {name} = {value!r} is outside its "
-                         f"physical range {interval}")
+                         f"physical range {interval}{why}")
+
+
+def _check_combinations(muscle: str, g: Mapping[str, float]) -> None:
+    """Refuse in-range values whose combination breaks the equations (message: muscle, the
+    parameters, why)."""
+    if not g["L_PEE0"] < 1.0 + g["dW_des"]:
+        raise ValueError(
+            f"muscle {muscle!r}: parameters L_PEE0 = {g['L_PEE0']!r} and dW_des = "
+            f"{g['dW_des']!r} need L_PEE0 < 1 + dW_des (K_PEE divides by "
+            "(l_CEopt*(dW_des + 1 - L_PEE0))**nu_PEE, spec 1.2 E2)")
+    nu_see = g["dU_SEEnll"] / g["dU_SEEl"]
+    base = (g["dU_SEEnll"] * g["l_SEE0"]) ** nu_see
+    k_seenl = g["dF_SEE0_rel"] * g["F_max"] / base if base > 0 else math.inf
+    if not (math.isfinite(k_seenl) and k_seenl > 0):
+        raise ValueError(
+            f"muscle {muscle!r}: parameters dU_SEEnll = {g['dU_SEEnll']!r} and dU_SEEl = "
+            f"{g['dU_SEEl']!r} give the SEE exponent nu_SEE = dU_SEEnll/dU_SEEl = "
+            f"{nu_see:.4g}, and K_SEEnl = dF_SEE0/(dU_SEEnll*l_SEE0)**nu_SEE = {k_seenl!r} is "
+            "not a finite positive number (spec 1.2 E3)")
 
 
 @dataclass(frozen=True)
@@ -170,7 +202,13 @@ class MuscleParams:
             for k, v in values.items():
                 _check_range(m, k, float(v))
                 table[j, _I[k]] = v
+            _check_combinations(m, {k: float(v) for k, v in values.items()})
             _derived(table[j])
+            bad = [k for k in DERIVED if not (math.isfinite(table[j, _I[k]])
+                                              and table[j, _I[k]] > 0)]
+            if bad:  # cannot happen after the checks above; a guard for future parameters
+                raise ValueError(f"muscle {m!r}: derived constant(s) {', '.join(bad)} are not "
+                                 "finite positive numbers")
         table.flags.writeable = False
         return cls(names, table, standard_set, overrides)
 
@@ -297,7 +335,11 @@ def _mtu(l_ce, l_mtu, v_mtu, a, p):
     if v > 0.0:
         branch = 1.0
         a_fi = a * f_isom
-        B = B * (1.0 - p[F_E]) * a_fi / (p[S_E] * (a_fi + A))
+        if a_fi + A > 0.0:
+            B = B * (1.0 - p[F_E]) * a_fi / (p[S_E] * (a_fi + A))
+        else:  # F_isom underflowed to 0 (lambda >= 1, far out on a steep descending branch):
+            # a_fi and A_rel,c are both proportional to F_isom there; their ratio's limit
+            B = B * (1.0 - p[F_E]) * a / (p[S_E] * (a + p[A_REL0] * (1.0 + 3.0 * a) / 4.0))
         A = -p[F_E] * a_fi
         c2, c1, c0 = _quadratic(a, f_isom, f_pee, f_see, v_mtu, A, B, p)
         disc = c1 * c1 - 4.0 * c2 * c0

@@ -460,6 +460,20 @@ def make_report(settings: Settings, out: str | Path, results: Mapping[str, RunRe
     return manifest
 
 
+def provenance(env: dict) -> str:
+    """'arm26 X (git C), MuJoCo Y, Python Z' from an environment record; an installed package
+    (no git checkout) says so instead of printing a placeholder."""
+    commit = env.get("git_commit")
+    if commit:
+        git = f"git {commit[:10]}" + (", with local changes" if env.get("git_dirty") == "true"
+                                      else "")
+    else:
+        git = "not from a git checkout"
+    return (f"arm26 {env.get('arm26_version', 'unknown version')} ({git}), MuJoCo "
+            f"{env.get('mujoco_version', 'unknown version')}, Python "
+            f"{env.get('python_version', 'unknown version')}")
+
+
 def _report_md(settings: Settings, manifest: dict, table_md: str) -> str:
     s6, s7, env = manifest["fig6"], manifest["fig7"], manifest["environment"]
     budget = f"{settings.n_init} + {settings.iters}"
@@ -467,9 +481,8 @@ def _report_md(settings: Settings, manifest: dict, table_md: str) -> str:
         "# arm26 study report",
         "",
         f"Made by `python -m arm26.paper` from {len(manifest['runs'])} runs of {budget} "
-        f"episodes each (files in `runs/`); arm26 {env.get('arm26_version', '?')} (git "
-        f"{env.get('git_commit', '?')[:10]}), MuJoCo {env.get('mujoco_version', '?')}, "
-        f"Python {env.get('python_version', '?')}, {env.get('created_utc', '')}; model SHA-256 "
+        f"episodes each (files in `runs/`); {provenance(env)}, {env.get('created_utc', '')}; "
+        f"model SHA-256 "
         f"{manifest['model']['sha256'][:12]}. Settings: "
         + ", ".join(f"{k} = {v}" for k, v in settings.to_dict().items()) + ".",
         "",

@@ -231,16 +231,63 @@ def test_resume_checks_the_configuration(default_model, tmp_path):
     assert again.n_episodes == 4 and again.n_resumed == 2
 
 
-def test_sigint_stops_after_the_episode_in_flight(default_model, tmp_path):
-    def ctrl_c(p: Progress) -> None:
+@pytest.fixture
+def default_stop_handlers():
+    """Known signal dispositions before and after a test: Python's defaults (a test elsewhere,
+    or the caller, may have left others)."""
+    from arm26.experiment import STOP_SIGNALS
+
+    before = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    for sig in STOP_SIGNALS:
+        if sig != signal.SIGINT:
+            signal.signal(sig, signal.SIG_DFL)
+    yield
+    for sig, handler in before.items():
+        signal.signal(sig, handler)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["int", "term"])
+def test_signal_stops_after_the_episode_in_flight(default_model, tmp_path, sig,
+                                                  default_stop_handlers):
+    """The signal arrives at a known point: from the progress hook after episode 2 (raise_signal
+    runs the Python handler before it returns), so exactly 2 episodes are in the file."""
+    def hook(p: Progress) -> None:
         if p.done == 2:
-            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(sig)
+            assert signal.getsignal(sig) is not signal.SIG_DFL
 
     with pytest.raises(ExperimentInterrupted) as info:
-        _run(default_model, tmp_path, n_init=1, iters=10, progress=ctrl_c)
+        _run(default_model, tmp_path, n_init=1, iters=10, progress=hook)
+    assert info.value.n_episodes == 2 and info.value.signum == sig
     run = read_run(info.value.path)
     assert run.complete and len(run) == 2
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert run.end["status"] == f"interrupted: {signal.Signals(sig).name}"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+def test_second_signal_inside_a_write_waits_for_it(default_model, tmp_path,
+                                                              default_stop_handlers,
+                                                              monkeypatch):
+    """Two SIGINTs from inside write_episode of episode 2 (index 1): the second would raise at
+    once, but not inside a write; the write completes, then the run stops."""
+    from arm26.recording import RunWriter
+
+    real = RunWriter.write_episode
+
+    def write(self, index, traj, summary):
+        if index == 1:   # two Ctrl-C inside the critical write
+            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(signal.SIGINT)
+        return real(self, index, traj, summary)
+
+    monkeypatch.setattr(RunWriter, "write_episode", write)
+    with pytest.raises(ExperimentInterrupted) as info:
+        _run(default_model, tmp_path, n_init=3, iters=3)
+    run = read_run(info.value.path)
+    assert run.complete and len(run) == info.value.n_episodes
+    assert len(run) == 2 and run.end["status"] == "interrupted: SIGINT"
 
 
 # --------------------------------------------------------------------------- arguments
@@ -330,18 +377,31 @@ def test_progress_display_non_tty_prints_every_ten_percent():
     assert all("best J" in ln and "ETA" in ln for ln in lines)
 
 
-def test_progress_display_tty_is_throttled_and_quiet_is_silent():
-    from arm26.run import ProgressDisplay
+def test_progress_display_tty_is_throttled_and_quiet_is_silent(monkeypatch):
+    """A fake clock (1/64 s per update): with REFRESH_HZ = 10 a redraw every 7 updates
+    (7/64 s >= 0.1 s > 6/64 s), i.e. at updates 0, 7, ..., 994 (143), plus the final one."""
+    from arm26 import run as run_mod
+    from arm26.run import REFRESH_HZ, ProgressDisplay
 
+    assert REFRESH_HZ == 10.0
+    now = [1000.0]
+    monkeypatch.setattr(run_mod.time, "monotonic", lambda: now[0])
     out = io.StringIO()
     d = ProgressDisplay(out, tty=True)
     for k in range(1000):
         d.update(0, k, 1000, 0.5)
+        now[0] += 1.0 / 64
     d.update(0, 1000, 1000, 0.5, final=True)
     d.close()
     text = out.getvalue()
-    assert 1 <= text.count("\r") <= 20 and text.endswith("\n")
+    assert text.count("\r") == 143 + 1 and text.endswith("\n")
     assert "1000/1000" in text
+    # a burst of updates at one instant draws once
+    burst = io.StringIO()
+    d = ProgressDisplay(burst, tty=True)
+    for k in range(100):
+        d.update(0, k, 100, 0.5)
+    assert burst.getvalue().count("\r") == 1
     quiet = io.StringIO()
     d = ProgressDisplay(quiet, enabled=False, tty=True)
     d.update(0, 1, 2, 0.5)
@@ -350,6 +410,29 @@ def test_progress_display_tty_is_throttled_and_quiet_is_silent():
 
 
 def test_no_warnings_leak(default_model, tmp_path):
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        _run(default_model, tmp_path, iters=2, n_init=2)
+    """A run neither raises nor leaks a warning, and records none (the default model and
+    settings give no GP jitter, no RuntimeWarning)."""
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        res = _run(default_model, tmp_path, iters=2, n_init=2)
+        again = load_result(res.path)
+    assert [str(w.message) for w in seen] == []
+    assert res.warnings == [] and res.summary()["warnings"] == []
+    assert again.best_J == res.best_J
+
+
+def test_warnings_inside_a_run_are_recorded_not_leaked(default_model, tmp_path, monkeypatch):
+    from arm26 import experiment
+
+    real = experiment._simulate
+
+    def noisy(model, U, duration, sim):
+        warnings.warn("test warning from the simulation", RuntimeWarning, stacklevel=1)
+        return real(model, U, duration, sim)
+
+    monkeypatch.setattr(experiment, "_simulate", noisy)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        res = _run(default_model, tmp_path, iters=1, n_init=1)
+    assert not [w for w in seen if "test warning" in str(w.message)]
+    assert res.warnings == ["RuntimeWarning: test warning from the simulation"]

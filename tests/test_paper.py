@@ -99,10 +99,21 @@ def test_tiny_study_end_to_end(tiny_study, capsys):
     for name in study.FIGURES:
         assert f"]({name})" in report
     assert "Table S1" in report and "p = " in report and "?" not in report.split("\n")[2]
+    assert study.provenance(manifest["environment"]) in report.split("\n")[2]
     assert "| manifold_je_bo_seed0 |" in report.split("## Best stimulation")[1]
     je = next(r for r in manifest["runs"] if r["id"] == "manifold_je_bo_seed0")
     rec = read_run(run_path(out, plan(TINY_SETTINGS)[7]))
     assert list(je["best_u"].values()) == rec.episodes[je["best_index"]]["u"]
+
+
+def test_report_provenance_inside_and_outside_a_git_checkout():
+    """pip install . from an sdist has no git checkout: the report says so, with no '?'."""
+    env = {"arm26_version": "0.1.0", "mujoco_version": "4.1.0", "python_version": "3.11.7"}
+    outside = study.provenance(env)
+    assert outside == ("arm26 0.1.0 (not from a git checkout), MuJoCo 4.1.0, Python 3.11.7")
+    inside = study.provenance({**env, "git_commit": "0123456789abcdef", "git_dirty": "true"})
+    assert "(git 0123456789, with local changes)" in inside
+    assert "?" not in outside + inside + study.provenance({})
 
 
 def test_rerun_is_a_no_op_and_list(tiny_study, capsys):
@@ -194,14 +205,12 @@ def test_bad_arguments(argv, tmp_path, capsys):
 
 
 def test_interrupted_study_continues(tmp_path):
-    """Ctrl-C in the middle of a run: exit 130, the file readable and partial; the same command
-    again finishes it with the episodes of an uninterrupted run."""
-    import os
+    """Ctrl-C in the middle of a run (sent by the process to itself right after its 10th
+    episode is written, tests/_faultkit.py): exit 130, the file readable and partial; the same
+    command again finishes it with the episodes of an uninterrupted run."""
     import signal
-    import subprocess
-    import sys
-    import time
-    import warnings
+
+    from _faultkit import run_cli, sequence
 
     args = ["--iters", "60", "--init", "2", "--repeats", "2", "--compare", "2", "--time-cap",
             "0.3", "--fixed-duration", "0.3", "--quiet", "--shard", "0/22"]
@@ -209,29 +218,17 @@ def test_interrupted_study_continues(tmp_path):
                         fixed_duration=0.3)
     first = plan(settings)[0]
     out = tmp_path / "cut"
-    env = {**os.environ, "MPLBACKEND": "Agg"}
-    proc = subprocess.Popen([sys.executable, "-m", "arm26.paper", "--out", str(out), *args],
-                            env=env, stderr=subprocess.PIPE, text=True)
+    proc = run_cli("arm26.paper", ["--out", str(out), *args], tmp_path,
+                   signal_after=(10, signal.SIGINT))
+    assert proc.returncode == 130, proc.stderr
+    assert "when the same command runs again" in proc.stderr
     path = run_path(out, first)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)     # the file is being written
-            if path.exists() and len(read_run(path).episodes) >= 10:
-                break
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
-    assert "when the same command runs again" in err
-    n_cut = len(read_run(path).episodes)
-    assert 10 <= n_cut < 62
+    assert len(sequence(path)) == 10
     assert main(["--out", str(out), *args]) == 0
     whole = tmp_path / "whole"
     assert main(["--out", str(whole), *args]) == 0
-    a, b = read_run(path).episodes, read_run(run_path(whole, first)).episodes
-    assert len(a) == 62
-    assert [(e["u"], e["J_total"]) for e in a] == [(e["u"], e["J_total"]) for e in b]
+    a, b = sequence(path), sequence(run_path(whole, first))
+    assert len(a) == 62 and a == b
 
 
 @pytest.mark.slow

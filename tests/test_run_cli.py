@@ -154,34 +154,24 @@ def test_resume_with_larger_budget_through_the_command_line(tmp_path, reference_
                                   reference_run[0][np.argmin(reference_run[1])])
 
 
-def _start_and_wait(tmp_path: Path, n: int) -> tuple[subprocess.Popen, Path]:
-    env = dict(os.environ, MPLBACKEND="Agg")
-    proc = subprocess.Popen([sys.executable, "-m", "arm26.run", "--iters", "1000", "--init",
-                             "3", *SMALL, "--out", "."], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        runs = _runs(tmp_path)
-        if runs and len(_sequence(runs[0])[1]) >= n:
-            return proc, runs[0]
-        time.sleep(0.05)
-    proc.kill()
-    pytest.fail("the run did not start")
-
-
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL],
                          ids=["ctrl-c", "term", "kill"])
 def test_interrupt_then_resume_equals_uninterrupted(tmp_path, reference_run, sig):
-    proc, mcap = _start_and_wait(tmp_path, 4)
-    proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
+    """The signal arrives at a known point: the process sends it to itself right after its 4th
+    episode is written (tests/_faultkit.py), not after a sleep racing the simulation."""
+    from _faultkit import run_cli
+
+    proc = run_cli("arm26.run", ["--iters", "1000", "--init", "3", *SMALL, "--out", "."],
+                   tmp_path, signal_after=(4, sig))
+    [mcap] = _runs(tmp_path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         run = read_run(mcap)
     done = len(run)
-    assert 4 <= done < 33
+    assert done == 4                       # exactly the episodes written before the signal
+    err = proc.stderr
     if sig != signal.SIGKILL:              # clean stop: closed file, exit 128 + signal
-        assert proc.returncode == 128 + sig
+        assert proc.returncode == 128 + sig, err
         assert f"python -m arm26.run --resume {mcap}" in err
         assert run.complete and run.end["status"] == f"interrupted: {signal.Signals(sig).name}"
     else:

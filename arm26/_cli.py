@@ -4,8 +4,24 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from collections.abc import Callable
+from pathlib import Path
 from typing import NoReturn
+
+
+def unwritable_folder(path: str | Path) -> str | None:
+    """None if ``path`` is a folder (created if missing) in which this process can create
+    files; otherwise why not, naming it. Checked before any simulation starts."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".arm26-write-test-", dir=p)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        return f"cannot write files in {p}: {exc.strerror or exc}"
+    return None
 
 
 def run(main: Callable[[], int]) -> NoReturn:

@@ -737,6 +737,13 @@ def resume_experiment(path: str | Path, iters: int | None = None,
     return _execute(model, task, config, path, progress, fsync, resume=True)
 
 
+def _file_error(exc: OSError, path: Path) -> OSError:
+    """``exc`` naming the run file (a full disk's EFBIG/ENOSPC from a write names none)."""
+    if exc.filename is not None:
+        return exc
+    return type(exc)(exc.errno, f"{exc.strerror or exc} (writing the run file)", str(path))
+
+
 def _execute(model: ArmModel, task: Task, config: dict, path: Path,
              progress: Callable[[Progress], None] | None, fsync: bool,
              resume: bool) -> RunResult:
@@ -746,11 +753,17 @@ def _execute(model: ArmModel, task: Task, config: dict, path: Path,
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             _check_resume_config(path, read_run(path).config, config)
-            writer = RunWriter.resume(path, model=model, fsync=fsync, config_update={
-                k: config[k] for k in _RESUMABLE_KEYS})
+            try:
+                writer = RunWriter.resume(path, model=model, fsync=fsync, config_update={
+                    k: config[k] for k in _RESUMABLE_KEYS})
+            except OSError as exc:
+                raise _file_error(exc, path) from exc
         episodes = list(writer.episodes)
     else:
-        writer = RunWriter(path, config, model, fsync=fsync)
+        try:
+            writer = RunWriter(path, config, model, fsync=fsync)
+        except OSError as exc:
+            raise _file_error(exc, path) from exc
         episodes = []
     total = config["n_init"] + config["iters"]
     label = _label(config)
@@ -778,8 +791,14 @@ def _execute(model: ArmModel, task: Task, config: dict, path: Path,
         writer.close(status=intr.status)
         raise ExperimentInterrupted(path, writer.n_episodes, intr.signum) from None
     except BaseException as exc:
-        writer.__exit__(type(exc), exc, None)
-        raise
+        if not isinstance(exc, OSError):
+            writer.__exit__(type(exc), exc, None)
+            raise
+        # e.g. the disk is full: closing cannot write the footer either; the file stays
+        # readable up to its last complete episode. Say which file.
+        with contextlib.suppress(OSError):
+            writer.__exit__(type(exc), exc, None)
+        raise _file_error(exc, path) from exc
     interrupted = intr.requested and st.n_done < total
     writer.close(status=intr.status if interrupted else "finished")
     if interrupted:

@@ -148,8 +148,12 @@ def _build(xml: str, path: Path | None) -> ArmModel:
         start = m.key_qpos[key].copy()
     lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
     limited = m.jnt_limited.astype(bool)
-    if np.any(limited & ((start < lo) | (start > hi))):
-        raise ValueError(f"{where}: start posture {start} lies outside the joint ranges")
+    outside = limited & ((start < lo) | (start > hi))
+    if np.any(outside):
+        source = "keyframe 'start'" if key >= 0 else f"the default start {DEFAULT_START}"
+        bad = "; ".join(f"joint {joint_names[i]!r} = {start[i]:.6g} rad is outside its range "
+                        f"[{lo[i]:.6g}, {hi[i]:.6g}]" for i in np.flatnonzero(outside))
+        raise ValueError(f"{where}: start posture ({source}) is impossible: {bad}")
 
     d = mujoco.MjData(m)
     d.qpos[:] = 0.0

@@ -154,6 +154,13 @@ def main(argv: list[str] | None = None) -> int:
     from . import study
 
     out = Path(args.out)
+    if not args.list:
+        from ._cli import unwritable_folder
+
+        problem = unwritable_folder(out)
+        if problem:
+            print(f"error: --out: {problem}", file=sys.stderr)
+            return EXIT_USAGE
     runs = study.plan(settings)
     selected = runs if shard is None else study.shard(runs, *shard)
     try:
@@ -180,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(jobs: list[dict], states: dict, args, settings, out: Path) -> int:
-    from .run import EXIT_INTERRUPTED, ProgressDisplay, run_many
+    from .run import EXIT_INTERRUPTED, ProgressDisplay, resume_hint, run_many
 
     (out / "runs").mkdir(parents=True, exist_ok=True)
     n_partial = sum(states[j["label"]] == "partial" for j in jobs)
@@ -201,6 +208,9 @@ def _run(jobs: list[dict], states: dict, args, settings, out: Path) -> int:
     print(f"{len(rows)} run(s) made in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     for name, exc in failed:
         print(f"error: run {name} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        hint = resume_hint(exc, command="the same command again")
+        if hint:
+            print(hint, file=sys.stderr)
     if interrupted:
         print("interrupted; finished runs are kept, unfinished ones continue when the same "
               "command runs again", file=sys.stderr)

@@ -33,6 +33,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from pathlib import Path
 from typing import Any, TextIO
 
+from ._cli import unwritable_folder
+
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 #: Values of --optimizer and --task.
 OPTIMIZERS = ("bo", "random")
@@ -134,6 +136,10 @@ def _validate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None
     out = Path(args.out or "recordings")
     if out.exists() and not out.is_dir():
         parser.error(f"--out: not a folder: {args.out}")
+    folder = Path(args.resume).parent if args.resume is not None else out
+    problem = unwritable_folder(folder)
+    if problem:
+        parser.error(f"{'--resume' if args.resume is not None else '--out'}: {problem}")
 
 
 def _fill_defaults(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
@@ -653,6 +659,20 @@ def _report(rows: list[dict], out: TextIO) -> None:
 
 
 # ============================================================================ main
+def resume_hint(exc: BaseException, command: str | None = None) -> str | None:
+    """What to do after a run file could not be written (e.g. a full disk), or None."""
+    name = getattr(exc, "filename", None) if isinstance(exc, OSError) else None
+    if not name or not str(name).endswith(".mcap"):
+        return None
+    path = Path(name).resolve()
+    if not path.is_file():
+        return (f"  {path} was not created (its header was not complete); nothing was "
+                "recorded. Free some space and start again.")
+    again = command or f"python -m arm26.run --resume {path}"
+    return (f"  {path} keeps every episode written before the error, readable; once there is "
+            f"space again, continue with: {again}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """The command line (module docstring); returns the exit code."""
     parser = _parser()
@@ -688,6 +708,9 @@ def main(argv: list[str] | None = None) -> int:
     _report(rows, sys.stdout)
     for cost, exc in failed:
         print(f"error: run {cost!r} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        hint = resume_hint(exc)
+        if hint:
+            print(hint, file=sys.stderr)
     for exc in interrupted:
         path = getattr(exc, "path", None)
         if path is not None:

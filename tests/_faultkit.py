@@ -24,13 +24,18 @@ from pathlib import Path
 _BOOT = r"""
 import os, resource, runpy, signal, sys
 n, sig, fsize, ignore = (int(x) for x in sys.argv[1:5])
-module, args = sys.argv[5], sys.argv[6:]
+log, module, args = sys.argv[5], sys.argv[6], sys.argv[7:]
+import glob
 import arm26.recording as rec
 real = rec.RunWriter.write_episode
 count = [0]
 def write_episode(self, index, traj, summary):
     out = real(self, index, traj, summary)
     count[0] += 1
+    if log:   # "<index> <bytes of the run files>" once the episode's write has returned
+        size = sum(os.path.getsize(f) for f in glob.glob("**/*.mcap", recursive=True))
+        with open(log, "a") as f:
+            f.write(f"{index} {size}\n")
     if count[0] == n:
         os.kill(os.getpid(), sig)
     return out
@@ -56,11 +61,14 @@ def env() -> dict:
 
 
 def run_cli(module: str, args: list[str], cwd: Path, *, signal_after: tuple[int, int] | None = None,
-            fsize: int = 0, fsize_ignore: bool = False, timeout: float = 600
-            ) -> subprocess.CompletedProcess:
+            fsize: int = 0, fsize_ignore: bool = False, log: Path | None = None,
+            timeout: float = 600) -> subprocess.CompletedProcess:
+    """``log``: a file that gets a line "<episode index> <bytes of *.mcap under cwd>" after
+    every returned write_episode (so a test knows which episodes were complete at a kill and
+    where the episodes' bytes begin and end)."""
     n, sig = signal_after if signal_after is not None else (0, 0)
     argv = [sys.executable, "-c", _BOOT, str(n), str(int(sig)), str(int(fsize)),
-            str(int(fsize_ignore)), module, *args]
+            str(int(fsize_ignore)), str(log or ""), module, *args]
     return subprocess.run(argv, cwd=cwd, env=env(), capture_output=True, text=True,
                           timeout=timeout)
 
@@ -76,3 +84,10 @@ def episodes(path: Path) -> list[dict]:
 def sequence(path: Path) -> list[tuple]:
     """(u, J_total) of every episode, the numbers a resumed run must reproduce."""
     return [(tuple(e["u"]), e["J_total"]) for e in episodes(path)]
+
+
+def logged(log: Path) -> list[tuple[int, int]]:
+    """(episode index, run-file bytes) lines of a ``log`` (empty if none was written)."""
+    if not log.exists():
+        return []
+    return [tuple(int(x) for x in ln.split()) for ln in log.read_text().splitlines()]

@@ -182,8 +182,12 @@ def test_resume_after_interrupt_equals_uninterrupted(default_model, tmp_path, op
                                                      n_init, cut):
     """Interrupt (KeyboardInterrupt from the progress callback) after ``cut`` episodes -
     inside the initial batch, after it, inside a random-search chunk - then resume."""
-    kw = {"optimizer": optimizer, "n_init": n_init, "iters": 5, "seed": 7, "chunk": 3}
+    # beta = 1: BO proposes a new point at every iteration (with the default 0.01 and these
+    # 0.3 s episodes it repeats one point, so a wrongly restored state would pass unseen)
+    kw = {"optimizer": optimizer, "n_init": n_init, "iters": 5, "seed": 7, "chunk": 3,
+          "beta": 1.0}
     ref = _run(default_model, tmp_path / "ref", **kw)
+    assert len({tuple(u) for u in ref.U}) == ref.n_episodes
 
     def stop(p: Progress) -> None:
         if p.done == cut:
@@ -208,8 +212,9 @@ def test_resume_after_interrupt_equals_uninterrupted(default_model, tmp_path, op
 
 
 def test_resume_with_a_larger_budget(default_model, tmp_path):
-    ref = _run(default_model, tmp_path / "ref", iters=6)
-    short = _run(default_model, tmp_path / "short", iters=2)
+    ref = _run(default_model, tmp_path / "ref", iters=6, beta=1.0)
+    assert len({tuple(u) for u in ref.U}) == ref.n_episodes       # no repeated proposal
+    short = _run(default_model, tmp_path / "short", iters=2, beta=1.0)
     res = resume_experiment(short.path, iters=6, fsync=False)
     np.testing.assert_array_equal(res.J, ref.J)
     np.testing.assert_array_equal(res.U, ref.U)

@@ -109,6 +109,12 @@ def relaxed_start(model: ArmModel, u_lo: float = 0.0, q=None, tol: float = 1e-10
     return _CACHE[key]
 
 
+def _one_blas_thread():
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def _solve(model: ArmModel, q: np.ndarray, u_lo: float, tol: float) -> RelaxedStart:
     l_mtu, arms, gravity = posture_geometry(model, q)
     params = model.params
@@ -119,12 +125,15 @@ def _solve(model: ArmModel, q: np.ndarray, u_lo: float, tol: float) -> RelaxedSt
         return (arms.T @ see_force(l_mtu - l_ce, params) - gravity) / scale
 
     n = model.n_muscles
-    res = minimize(
-        lambda u: float(np.sum(u)), np.full(n, max(0.01, u_lo)), jac=lambda u: np.ones(n),
-        method="SLSQP", bounds=[(u_lo, 1.0)] * n,
-        constraints=[{"type": "eq", "fun": torque_residual}],
-        options={"ftol": 1e-14, "maxiter": 500},
-    )
+    # one BLAS thread: SLSQP's result differs in the last bits with OpenBLAS's thread count
+    # (OPENBLAS_NUM_THREADS / OMP_NUM_THREADS), and every episode starts from it
+    with _one_blas_thread():
+        res = minimize(
+            lambda u: float(np.sum(u)), np.full(n, max(0.01, u_lo)), jac=lambda u: np.ones(n),
+            method="SLSQP", bounds=[(u_lo, 1.0)] * n,
+            constraints=[{"type": "eq", "fun": torque_residual}],
+            options={"ftol": 1e-14, "maxiter": 500},
+        )
     u0 = np.clip(res.x, u_lo, 1.0)
     statics = static_state(model, q, u0)
     worst = float(np.abs(statics.residual).max())

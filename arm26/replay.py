@@ -14,6 +14,10 @@ on every new best. With ``--episode best|N``:
   muscle arrays of a file written with ``muscle_series="viewing"`` (the default) are the
   viewing channel's rounded values: they must agree to that precision (half a unit of their
   last decimal, e.g. 5e-6 for the activities, 0.05 N for F_MTU) instead; the output says so.
+  The output reports the differences, not only pass/fail: per episode the largest one (and
+  on a mismatch every array over the tolerance with its difference), and at the end the
+  largest absolute difference of each array over all checked episodes (0 on the machine and
+  library versions that made the file; docs/recording.md, "Determinism").
 
 Exit codes: 0 ok; 1 a verification failed; 2 bad arguments or an unreadable file; 3 video
 not possible here (missing renderer or imageio/ffmpeg; the message says which).
@@ -219,6 +223,7 @@ def verify(run, episodes: list[int], tolerance: float, out=None) -> bool:
     model = run.model()
     ok = True
     precision: dict[str, float | None] = {}
+    per_array: dict[str, float] = {}     # largest |difference| of each array over the episodes
     for i in episodes:
         traj = run.trajectory(i)
         fresh = resimulate(model, traj)
@@ -233,6 +238,11 @@ def verify(run, episodes: list[int], tolerance: float, out=None) -> bool:
             for k, p in (traj.meta or {}).get("muscle_precision", {}).items():
                 if p is None or p > 0:
                     precision[k] = p
+            for k, (d, _) in diffs.items():
+                per_array[k] = max(per_array.get(k, 0.0), d)
+            if not good:     # every array over the tolerance, with its difference
+                over = [f"{k} {d:.3g}" for k, (d, p) in diffs.items() if not p and d > tolerance]
+                extra = f" (in {where}); over the tolerance: {', '.join(over) or where}"
         else:
             exact, rounded = diff, {}
         line = f"episode {i:>5}: max |difference| = {exact:.3g}"
@@ -240,6 +250,11 @@ def verify(run, episodes: list[int], tolerance: float, out=None) -> bool:
             k, (d, p) = max(rounded.items(), key=lambda kv: kv[1][0] / kv[1][1])
             line += f", muscle arrays {d:.2g} in {k} (viewing precision {p:g})"
         print(f"{line}  {'ok' if good else 'MISMATCH'}{extra}", file=out)
+    if per_array:
+        shown = ", ".join(f"{k} {d:.3g}" + ("*" if precision.get(k) else "")
+                          for k, d in per_array.items())
+        print(f"largest |difference| per array over {len(episodes)} episode(s): {shown}"
+              + (" (* stored to the viewing precision)" if precision else ""), file=out)
     note = ""
     if precision:
         shown = ", ".join(f"{k} {p:g}" for k, p in precision.items() if p)

@@ -22,27 +22,34 @@ import arm26
 from arm26.recording import RunWriter, read_run
 from arm26.replay import EXIT_MISMATCH, main
 
-ARGS = ["--iters", "5", "--init", "3", "--beta", "1.0", "--time-cap", "0.6", "--quiet",
-        "--no-figures"]
+ARGS = ["--iters", "5", "--init", "3", "--beta", "1.0", "--time-cap", "0.6", "--constraint",
+        "penalty", "--quiet", "--no-figures"]
+#: the default (task) mode: fixed 0.3 s episodes keep its rest-posture constraint quick
+TASK_ARGS = ["--iters", "3", "--init", "3", "--duration", "0.3", "--quiet", "--no-figures"]
 
 
-def _run_in_fresh_process(out, **extra_env) -> None:
-    proc = subprocess.run([sys.executable, "-m", "arm26.run", *ARGS, "--out", str(out)],
+def _run_in_fresh_process(out, args=ARGS, **extra_env) -> None:
+    proc = subprocess.run([sys.executable, "-m", "arm26.run", *args, "--out", str(out)],
                           env={**env(), **extra_env}, capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 0, proc.stderr
 
 
-def test_same_machine_and_versions_give_identical_runs(tmp_path):
-    """Free-duration BO run (beta 1: a new point every iteration), twice in fresh processes
-    with different PYTHONHASHSEED and thread settings: identical bit for bit."""
-    _run_in_fresh_process(tmp_path / "a", PYTHONHASHSEED="1")
-    _run_in_fresh_process(tmp_path / "b", PYTHONHASHSEED="987", OMP_NUM_THREADS="1",
+@pytest.mark.parametrize("mode", ["penalty", "task"])
+def test_same_machine_and_versions_give_identical_runs(tmp_path, mode):
+    """A BO run (penalty mode: free duration, beta 1, a new point every iteration; task mode:
+    the default), twice in fresh processes with different PYTHONHASHSEED and thread settings:
+    identical bit for bit."""
+    args = ARGS if mode == "penalty" else TASK_ARGS
+    _run_in_fresh_process(tmp_path / "a", args, PYTHONHASHSEED="1")
+    _run_in_fresh_process(tmp_path / "b", args, PYTHONHASHSEED="987", OMP_NUM_THREADS="1",
                           OPENBLAS_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
     [a], [b] = sorted((tmp_path / "a").glob("*.mcap")), sorted((tmp_path / "b").glob("*.mcap"))
     ra, rb = read_run(a), read_run(b)
-    assert len(ra) == len(rb) == 8
-    assert len({tuple(e["u"]) for e in ra.episodes}) == 8
+    n = 8 if mode == "penalty" else 6
+    assert len(ra) == len(rb) == n
+    if mode == "penalty":
+        assert len({tuple(e["u"]) for e in ra.episodes}) == n
     for i, (ea, eb) in enumerate(zip(ra.episodes, rb.episodes, strict=True)):
         assert ea["u"] == eb["u"] and ea["J_total"] == eb["J_total"], i
         assert ea["costs"] == eb["costs"], i

@@ -30,8 +30,10 @@ from _faultkit import env, logged, run_cli, sequence
 import arm26
 from arm26.model import default_model_path, load_model_from_string
 
-#: 3 + 9 episodes of 0.3 s: ~15 kB each in the run file
-ARGS = ["--iters", "9", "--init", "3", "--duration", "0.3", "--quiet", "--no-figures"]
+#: 3 + 9 episodes of 0.3 s: ~15 kB each in the run file (the paper's eq. 7 mode: the task mode's
+#: rest-posture constraint makes each ask slower and is not what these tests are about)
+ARGS = ["--iters", "9", "--init", "3", "--duration", "0.3", "--constraint", "penalty",
+        "--quiet", "--no-figures"]
 RESUME = ["--quiet", "--no-figures"]
 
 
@@ -132,7 +134,7 @@ def test_killed_run_resumes_to_the_uninterrupted_numbers(tmp_path, reference):
 def test_twenty_random_kills(tmp_path):
     """Long form: 20 kills at random moments, 14 at random bytes of the whole file (header,
     episodes, footer; some below what is already written) and 6 SIGKILLs after 1-2 episodes."""
-    ref = _reference(tmp_path, [*ARGS[:1], "37", *ARGS[2:]])     # 3 + 37 episodes
+    ref = _reference(tmp_path, ["--iters", "37", *ARGS[2:]])     # 3 + 37 episodes
     rng = np.random.default_rng(2026)
     kinds = ["bytes"] * 14 + ["kill"] * 6
     rng.shuffle(kinds)
@@ -299,6 +301,7 @@ def test_unwritable_resume_folder_is_refused(tmp_path, default_model):
     if os.geteuid() != 0:
         ro.chmod(0o755)
     mcap = run_experiment(default_model, iters=1, n_init=1, duration=0.3, out_dir=ro,
+                          constraint="penalty",
                           fsync=False).path
     if os.geteuid() != 0:
         ro.chmod(0o555)

@@ -48,6 +48,7 @@ def recorded(tmp_path_factory, default_model):
     RunWriter.write_episode = write
     try:
         res = run_experiment(default_model, iters=5, n_init=3, duration=0.3, out_dir=where,
+                             constraint="penalty",
                              fsync=False)
     finally:
         RunWriter.write_episode = real

@@ -127,7 +127,8 @@ def test_beta_survives_state_round_trip_and_is_used():
 
 
 def test_experiment_passes_beta_to_the_optimizer(default_model, tmp_path):
-    kw = {"cost": "je", "iters": 3, "n_init": 3, "duration": 0.3, "fsync": False, "seed": 7}
+    kw = {"cost": "je", "iters": 3, "n_init": 3, "duration": 0.3, "fsync": False, "seed": 7,
+          "constraint": "penalty"}
     low = run_experiment(default_model, out_dir=tmp_path / "a", beta=0.01, **kw)
     high = run_experiment(default_model, out_dir=tmp_path / "b", beta=1.0, **kw)
     np.testing.assert_array_equal(low.U[:3], high.U[:3])        # same initial design
@@ -155,7 +156,7 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     assert main(["--cost", "eff", "--iters", "3", "--init", "3", "--beta", "1.5",
                  "--restarts", "4", "--seed", "5", "--batch", "2", "--weight", "0.02",
                  "--bar-distance", "0.45", "--duration", "free", "--time-cap", "0.4",
-                 "--out", str(out), "--quiet", "--no-figures"]) == 0
+                 "--constraint", "penalty", "--out", str(out), "--quiet", "--no-figures"]) == 0
     mcap, run = _only_run(out)
     c = run.config
     assert c["cost"] == "eff" and c["optimizer"] == "bo"
@@ -164,12 +165,14 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
                                        "batch_size": 2}
     assert c["cost_options"] == {"weight": 0.02}
     assert c["duration"] is None and c["sim"] == {"time_cap": 0.4}
+    assert c["constraint"]["mode"] == "penalty"
     model = arm26.load_model()
     task = PointToManifold.for_model(model, bar_distance=0.45)
     assert c["task"] == task.to_dict()
     ref = run_experiment(model, task=task, cost="eff", iters=3, n_init=3, beta=1.5, restarts=4,
                          seed=5, batch_size=2, cost_options={"weight": 0.02},
-                         sim={"time_cap": 0.4}, out_dir=tmp_path / "ref", fsync=False)
+                         sim={"time_cap": 0.4}, constraint="penalty", out_dir=tmp_path / "ref",
+                         fsync=False)
     assert [e["u"] for e in run.episodes] == ref.U.tolist()
     assert [e["J_total"] for e in run.episodes] == ref.J.tolist()
     assert max(run.trajectory(i).t[-1] for i in range(len(run))) <= 0.4 + 1e-9
@@ -177,16 +180,17 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     out = tmp_path / "b"
     assert main(["--model", str(model_path_setA), "--task", "point", "--target", "0.3", "0.1",
                  "--optimizer", "random", "--iters", "2", "--init", "1", "--seed", "2",
-                 "--duration", "0.25", "--cost", "jee", "--out", str(out), "--quiet",
-                 "--no-figures"]) == 0
+                 "--duration", "0.25", "--cost", "jee", "--tol", "0.01", "--out", str(out),
+                 "--quiet", "--no-figures"]) == 0
     mcap, run = _only_run(out)
     c = run.config
     assert run.model_sha256 == setA_model.sha256
     assert c["task"] == PointToPoint(target=(0.3, 0.1)).to_dict()
     assert (c["optimizer"], c["cost"], c["duration"], c["seed"]) == ("random", "jee", 0.25, 2)
+    assert c["constraint"]["mode"] == "task" and c["constraint"]["tol"] == 0.01
     ref = run_experiment(setA_model, task=PointToPoint(target=(0.3, 0.1)), cost="jee",
                          optimizer="random", iters=2, n_init=1, seed=2, duration=0.25,
-                         out_dir=tmp_path / "ref2", fsync=False)
+                         tol=0.01, out_dir=tmp_path / "ref2", fsync=False)
     assert [e["J_total"] for e in run.episodes] == ref.J.tolist()
     assert run.trajectory(0).t[-1] == pytest.approx(0.25)
 

@@ -67,10 +67,10 @@ def _select(run, spec: str | None) -> list[int]:
     if not len(run):
         raise _Usage(f"{run.path}: no complete episode to choose from")
     if spec == "best":
-        try:
-            return [run.best()]
-        except ValueError as exc:
-            raise _Usage(str(exc)) from None
+        best = _best_index(run)
+        if best < 0:
+            raise _Usage(f"{run.path}: no episode with a J_total")
+        return [best]
     try:
         i = int(spec)
     except ValueError:
@@ -94,22 +94,44 @@ def list_episodes(run, out=None) -> None:
     cfg = run.config
     keys = [k for k in ("cost", "task", "optimizer", "optimiser", "seed", "budget") if k in cfg]
     desc = ", ".join(f"{k}={cfg[k]}" for k in keys)
+    mode = (cfg.get("constraint") or {}).get("mode")
+    if mode:
+        desc += f", constraint={mode}" + (f" (tol {cfg['constraint']['tol']:g} m)"
+                                           if mode == "task" else "")
     state = "complete" if run.complete else "INCOMPLETE (interrupted run)"
     print(f"{run.path}: {len(run)} episode(s), {state}" + (f"; {desc}" if desc else ""),
           file=out)
     if not len(run):
         return
-    best = run.best() if any(not math.isnan(float(e["J_total"])) for e in run.episodes) else -1
+    best = _best_index(run)
     print(f"{'index':>6} {'J_total':>12} {'status':<20} {'settle [s]':>10} "
-          f"{'x_end [m]':>10} {'z_end [m]':>10}  best", file=out)
+          f"{'x_end [m]':>10} {'z_end [m]':>10} {'rest gap [mm]':>13}  best", file=out)
     for e in run.episodes:
         i = int(e["index"])
         end = e.get("endpoint") or [None, None]
         mark = "<== best" if i == best else ("*" if e.get("is_best") else "")
+        if e.get("missed"):
+            mark = (mark + " missed").strip()
+        gap = e.get("rest_gap")
         print(f"{i:>6} {_fmt(float(e['J_total']), '.6g', 12)} {str(e.get('status')):<20} "
               f"{_fmt(e.get('settle_time'), '.3f')} {_fmt(end[0], '.4f')} "
-              f"{_fmt(end[1], '.4f')}  {mark}", file=out)
-    print("(* = new best so far)", file=out)
+              f"{_fmt(end[1], '.4f')} {_fmt(None if gap is None else 1e3 * gap, '.2f', 13)}"
+              f"  {mark}", file=out)
+    print("(* = new best so far; rest gap: distance of the last sample's hand from the posture "
+          "the stimulation comes to rest in; missed: the task mode's episode did not arrive "
+          "there, penalised)", file=out)
+
+
+def _best_index(run) -> int:
+    """The lowest J_total; in a task-mode run among the episodes that were not penalised."""
+    eps = run.episodes
+    J = [float(e["J_total"]) for e in eps]
+    valid = [i for i, e in enumerate(eps) if not math.isnan(J[i])
+             and not ((run.config.get("constraint") or {}).get("mode") == "task"
+                      and e.get("penalised", False))]
+    if not valid:
+        valid = [i for i in range(len(eps)) if not math.isnan(J[i])]
+    return int(min(valid, key=lambda i: J[i])) if valid else -1
 
 
 # ----------------------------------------------------------------------------- plot

@@ -408,6 +408,125 @@ def _static_l_ce(l_mtu, u, a_fixed, p):
 
 
 # ---------------------------------------------------------------------------------------------
+# Statics with derivatives (arm26.rest: the rest posture and its implicit-function derivatives)
+# ---------------------------------------------------------------------------------------------
+
+
+@_jit
+def _f_isom_d(lam, p):
+    """(E1) F_isom(lambda) and its derivative in lambda."""
+    if lam >= 1.0:
+        w, nu = p[DW_DES], p[NU_DES]
+    else:
+        w, nu = p[DW_ASC], p[NU_ASC]
+    x = (lam - 1.0) / w
+    ax = abs(x)
+    f = math.exp(-_pow(ax, nu))
+    if ax == 0.0:
+        return f, 0.0
+    return f, -f * nu * _pow(ax, nu) / ax * math.copysign(1.0, x) / w
+
+
+@_jit
+def _f_pee_d(l_ce, p):
+    """(E2) F_PEE(l_CE) and its derivative."""
+    x = l_ce - p[L_PEE0_ABS]
+    if x <= 0.0:
+        return 0.0, 0.0
+    f = p[K_PEE] * _pow(x, p[NU_PEE])
+    return f, p[NU_PEE] * f / x
+
+
+@_jit
+def _f_see_d(l_see, p):
+    """(E3) F_SEE(l_SEE) and its derivative."""
+    if l_see <= p[L_SEE0]:
+        return 0.0, 0.0
+    if l_see < p[L_SEENLL]:
+        x = l_see - p[L_SEE0]
+        f = p[K_SEENL] * _pow(x, p[NU_SEE])
+        return f, p[NU_SEE] * f / x
+    return p[DF_SEE0] + p[K_SEEL] * (l_see - p[L_SEENLL]), p[K_SEEL]
+
+
+@_jit
+def _hatze_d(gamma, lam, p):
+    """(spec 2.1) Hatze a(gamma, lambda) and its partial derivatives (d/dgamma, d/dlambda)."""
+    clamped = lam > HATZE_LAMBDA_MAX
+    lam = min(lam, HATZE_LAMBDA_MAX)
+    k = p[K_ACT]
+    rho = p[C_ETA] * (k - 1.0) * lam / (k - lam)
+    drho = 0.0 if clamped else p[C_ETA] * (k - 1.0) * k / ((k - lam) * (k - lam))
+    g = max(gamma, 0.0)
+    nu = p[NU_ACT]
+    y = _pow(rho * g, nu)
+    a = (p[Q0] + y) / (1.0 + y)
+    da_dy = (1.0 - p[Q0]) / ((1.0 + y) * (1.0 + y))
+    dy_dg = 0.0 if g == 0.0 else nu * y / g
+    dy_drho = 0.0 if rho == 0.0 else nu * y / rho
+    return a, da_dy * dy_dg, da_dy * dy_drho * drho
+
+
+@_jit
+def _static_h(l_ce, l_mtu, u, p):
+    """Static CE equation h = F_SEE - F_CE - F_PEE (spec 1.5) with dh/dl_CE, dh/dl_MTU, dh/du
+    and F_SEE, dF_SEE/dl_SEE."""
+    lo = p[L_CEOPT]
+    lam = l_ce / lo
+    fi, dfi = _f_isom_d(lam, p)
+    fp, dfp = _f_pee_d(l_ce, p)
+    fs, dfs = _f_see_d(l_mtu - l_ce, p)
+    a, da_g, da_l = _hatze_d(u, lam, p)
+    fm = p[F_MAX]
+    h = fs - fm * a * fi - fp
+    h_l = -dfs - fm * (da_l * fi + a * dfi) / lo - dfp
+    return h, h_l, dfs, -fm * da_g * fi, fs
+
+
+@_jit
+def _muscle_static(l_mtu, u, p, guess):
+    """Static CE length by safeguarded Newton on [0, l_MTU] from ``guess`` (Brent of
+    muscle.py without one) -> (l_CE, F, dF/dl_MTU, dF/du)."""
+    if not (guess > 0.0 and guess < l_mtu):
+        # no warm start: the tendon about 2 % stretched is close for most states (Newton below
+        # then converges in a few steps; Brent of muscle.py if that leaves the bracket)
+        guess = l_mtu - 1.02 * p[L_SEE0]
+    if not (guess > 0.0 and guess < l_mtu):
+        x = _static_l_ce(l_mtu, u, -1.0, p)
+    else:
+        a, b = 0.0, l_mtu  # h(a) > 0 > h(b)
+        x = guess
+        ok = False
+        for _ in range(60):
+            h, h_l, _, _, _ = _static_h(x, l_mtu, u, p)
+            if h > 0.0:
+                a = x
+            else:
+                b = x
+            if h_l < 0.0:
+                xn = x - h / h_l
+            else:
+                xn = -1.0
+            if not (a < xn < b):
+                xn = 0.5 * (a + b)
+            if abs(xn - x) <= 1e-15 + 1e-13 * x:
+                x = xn
+                ok = True
+                break
+            x = xn
+        if not ok:
+            x = _static_l_ce(l_mtu, u, -1.0, p)
+    h, h_l, h_m, h_u, fs = _static_h(x, l_mtu, u, p)
+    # implicit differentiation: dl_CE = -(h_m dl_MTU + h_u du) / h_l; F = F_SEE(l_MTU - l_CE)
+    dfs = h_m  # dF_SEE/dl_SEE (= dh/dl_MTU)
+    if h_l == 0.0:
+        return x, fs, 0.0, 0.0
+    dl_m = -h_m / h_l
+    dl_u = -h_u / h_l
+    return x, fs, dfs * (1.0 - dl_m), -dfs * dl_u
+
+
+# ---------------------------------------------------------------------------------------------
 # Array API: broadcasting wrappers over (..., n_muscles)
 # ---------------------------------------------------------------------------------------------
 

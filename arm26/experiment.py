@@ -150,6 +150,8 @@ class RunResult:
         missed: task mode: which episodes did not come to rest where their rest posture was
             checked (more than tol from it at the end: another basin or a capped creep);
             they are penalised too.
+        rest_gap: per episode, the distance of its last sample's hand from the posture its
+            stimulation comes to rest in [m] (arm26.rest; NaN for a failed episode).
         best_so_far: running minimum of J (n,).
         best_index, best_u, best_J: the best episode.
         best_terms: its cost terms (:func:`arm26.costs.terms`).
@@ -177,6 +179,7 @@ class RunResult:
     status: list[str]
     penalised: np.ndarray
     missed: np.ndarray
+    rest_gap: np.ndarray
     best_so_far: np.ndarray
     best_index: int
     best_u: np.ndarray
@@ -223,6 +226,7 @@ class RunResult:
                 "endpoint": [float(x) for x in tr.endpoint],
                 "endpoint_height_pct_L": endpoint_height(tr, self.model),
                 "peak_speed": float(np.max(tr.hand_speed)) if tr.n else None,
+                "rest_gap": _finite_or_none(self.rest_gap[self.best_index]),
                 "measures": measures,
             },
             "top": [{"index": i, "J_total": j} for i, j, _ in self.top],
@@ -230,6 +234,7 @@ class RunResult:
             "status_counts": statuses,
             "n_penalised": int(np.sum(self.penalised)),
             "n_missed": int(np.sum(self.missed)),
+            "rest_gap": _gap_stats(self.rest_gap),
             "timings": self.timings,
             "warnings": self.warnings,
         }
@@ -241,6 +246,19 @@ class RunResult:
         data = {**self.summary(), **dict(extra or {})}
         path.write_text(json.dumps(json.loads(_dumps(data)), indent=1) + "\n")
         return path
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _gap_stats(gap: np.ndarray) -> dict:
+    """How far the episodes' last samples are from their rest postures [m]."""
+    g = gap[np.isfinite(gap)]
+    if not g.size:
+        return {"median": None, "max": None, "over_2mm": 0}
+    return {"median": float(np.median(g)), "max": float(g.max()),
+            "over_2mm": int((g > 2e-3).sum())}
 
 
 def endpoint_height(traj: Trajectory, model: ArmModel) -> float | None:
@@ -753,6 +771,7 @@ def _result(path: Path, config: dict, model: ArmModel, task: Task, n_resumed: in
         U=np.array([e["u"] for e in eps], dtype=float), J=J,
         status=[str(e.get("status")) for e in eps],
         penalised=penalised, missed=np.array([bool(e.get("missed", False)) for e in eps]),
+        rest_gap=np.array([float(e.get("rest_gap", math.nan)) for e in eps]),
         best_so_far=np.minimum.accumulate(J_rank), best_index=best,
         best_u=np.array(eps[best]["u"], dtype=float), best_J=float(J[best]),
         best_terms=dict(eps[best].get("costs", {})), best_traj=best_traj,

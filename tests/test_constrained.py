@@ -58,7 +58,11 @@ def test_objective_is_j_opt_told_as_its_log(task_run):
         assert e["J_eq7"] == pytest.approx(e["costs"]["constraint"] + 0.01 * e["J_opt"])
         # not missed: the movement ended within tol of the rest posture the constraint checked
         assert e["rest_gap"] <= 0.005 and abs(e["miss"]) <= 0.01
-    assert task_run.summary()["n_missed"] == n_missed == int(task_run.missed.sum())
+    s = task_run.summary()
+    assert s["n_missed"] == n_missed == int(task_run.missed.sum())
+    gaps = [e["rest_gap"] for e in eps]
+    assert s["rest_gap"]["max"] == max(gaps) and s["rest_gap"]["median"] == np.median(gaps)
+    assert s["best"]["rest_gap"] == eps[task_run.best_index]["rest_gap"]
     assert not task_run.penalised[task_run.best_index]
 
 

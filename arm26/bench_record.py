@@ -26,7 +26,7 @@ point-to-manifold task) asks for, computed once before the timed passes. ``--dur
 the episode length (default: free duration, until the hand is at rest or the 5 s cap).
 ``--muscle-series`` picks where the file keeps the muscle arrays (default ``viewing``).
 
-Targets (issue 5): a 600-episode file of at most 50 MB; recording adds at most 10 % to the run
+Targets (issues 5, 13): a 600-episode file of at most 60 MB; recording adds at most 10 % to the run
 time (checked on the run measurement, or on the simulation loop with ``--run 0``). ``--check``
 exits 1 when a target is missed.
 """
@@ -46,7 +46,7 @@ from types import SimpleNamespace
 import numpy as np
 
 #: Targets of issue 5.
-TARGET_MB_600 = 50.0
+TARGET_MB_600 = 60.0          # issue 13: the default run (610 episodes) at most 60 MB
 TARGET_OVERHEAD = 0.10
 
 
@@ -180,36 +180,25 @@ def file_breakdown(path: Path) -> dict[str, int]:
 
 def block_sizes(trajs, model) -> dict[str, float]:
     """Mean compressed bytes per episode of the trajectory message's parts, as RunWriter
-    encodes them (zstd, the writer's level, predictors tuned on the first episode): ``full``
-    the message without the muscle arrays (header, full-rate series, u, u0), ``muscle`` what
-    the exact 100 Hz muscle block adds; and of the viewing chunk: ``state``, ``tf``,
-    ``scene`` (each compressed alone, with their record headers) and ``index`` (their message
-    indexes, 16 bytes per message)."""
+    encodes them (pcodec, then the chunk's zstd): ``full`` the message without the muscle
+    arrays, ``muscle`` what the exact 100 Hz muscle block adds; and of the viewing chunk:
+    ``state``, ``tf``, ``scene`` (each compressed alone, with their record headers) and
+    ``index`` (their message indexes, 16 bytes per message)."""
     import zstandard
 
-    from . import recording as R
+    from .recording import codec, predict, viewing
 
-    z = zstandard.ZstdCompressor(level=R.ZSTD_LEVEL_TRAJECTORY, write_checksum=True)
-    kin, dyn = R._kinematics(model), R._dynamics(model)
-    viewer = R._Viewer(model)
+    consts, viewer = predict.constants(model), viewing.Viewer(model)
     out = dict.fromkeys(("full", "muscle", "state", "tf", "scene", "index"), 0.0)
-    choices: dict = {}
     for k, traj in enumerate(trajs):
-        sizes = {}
-        for mode in ("viewing", "exact"):
-            if mode not in choices:
-                choices[mode] = R.tune_codec(traj, R._KINEMATIC, dyn, mode)
-            buf = R._encode_trajectory_buffer(traj, k, 0, kin, choices[mode], dyn=dyn,
-                                              muscles=mode, precision=R.VIEW_PRECISION)
-            sizes[mode] = len(z.compress(buf.tobytes()))
+        sizes = {mode: len(zstandard.compress(codec.encode_trajectory(
+            traj, k, consts, muscle_series=mode))) for mode in ("viewing", "exact")}
         out["full"] += sizes["viewing"]
         out["muscle"] += sizes["exact"] - sizes["viewing"]
-        times, state, tf_times, tf = viewer.messages(traj, k, 0, prefix=31)
-        for key, t, rows in (("state", times, state), ("tf", tf_times, tf)):
-            prep = R._McapFile.prepare(None, [(1, t, k, R._PrefixedRows(rows))])
-            if prep is not None:
-                out[key] += len(z.compress(b"".join(bytes(p) for p in prep.parts)))
-        out["scene"] += len(z.compress(viewer.scene(0)))
+        times, state, tf_times, tf = viewer.messages(traj, k, 0)
+        for key, rows in (("state", state), ("tf", tf)):
+            out[key] += len(zstandard.compress(b"".join(b"\0" * 31 + r for r in rows)))
+        out["scene"] += len(zstandard.compress(viewer.scene(0)))
         out["index"] += 16 * (times.size + tf_times.size + 1)
     return {key: v / max(len(trajs), 1) for key, v in out.items()}
 

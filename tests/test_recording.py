@@ -23,42 +23,30 @@ import jsonschema
 import mujoco
 import numpy as np
 import pytest
-import zstandard
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
 import arm26
-from arm26 import analysis, costs, schemas, tasks
-from arm26 import recording as rec
+from arm26 import analysis, costs, tasks
 from arm26.recording import (
-    _AM6,
-    _AM6_A,
     EPISODE_GAP,
     FULL_RATE_FIELDS,
     MUSCLE_FIELDS,
     VIEW_PRECISION,
     RecordingError,
     RunWriter,
-    _arm_predictions,
-    _arm_predictions_numpy,
-    _dynamics,
-    _encode_trajectory_buffer,
-    _integral_prediction,
-    _integral_steps,
-    _predict_hand,
-    _predict_tau,
-    _sincos,
-    _sincos_numpy,
-    _trajectory_header,
-    _Viewer,
     array_differences,
     compare_trajectories,
     decode_trajectory,
     encode_trajectory,
     muscle_time,
+    predict,
     read_run,
-    tune_codec,
+    schemas,
 )
+from arm26.recording import writer as recw
+from arm26.recording.codec import trajectory_header
+from arm26.recording.viewing import JsonRows, Viewer
 from arm26.trajectory import TIME_SERIES, Trajectory
 
 CONFIG = {"cost": "je", "task": "manifold", "optimizer": {"name": "bo", "beta": 0.01},
@@ -77,10 +65,10 @@ def synthetic(model, seed: int, n: int = 400, status: str = "ok") -> Trajectory:
     t = np.arange(n) * dt
     nj, nm = 2, model.n_muscles
 
-    def smooth(k, scale):
+    def smooth(k, scale):       # IEEE-754 + - * only: the same bits on every machine
         w = rng.uniform(0.5, 3.0, k)
-        ph = rng.uniform(0, np.pi, k)
-        return scale * np.exp(-t[:, None]) * np.sin(w * t[:, None] + ph) + rng.normal(size=k)
+        x = w * t[:, None] + rng.uniform(-1.0, 1.0, k)
+        return scale * (x - x * x * x / 6.0) + rng.uniform(-1.0, 1.0, k)
 
     q = smooth(nj, 0.5)
     u = rng.uniform(size=nm)
@@ -163,59 +151,24 @@ def test_codec_round_trip_is_bit_exact(model, n, kinematic):
         tr.l_ce[:, 1] = np.where(np.arange(tr.n) % 2, -1.0, 1.0) * 1e-300
         tr.act[5, 2] = np.nan                  # on the 100 Hz grid
         tr.v_ce[3, 2] = np.nan                 # off it: not stored
-    msg = encode_trajectory(tr, 3, model if kinematic else None)
-    header, _ = _trajectory_header(msg)
+    consts = predict.constants(model)
+    msg = encode_trajectory(tr, 3, consts if kinematic else None)
+    header, _ = trajectory_header(msg)
     jsonschema.validate(header, schemas.TRAJECTORY_HEADER_SCHEMA)
-    filters = {c["name"]: c["filter"] for c in header["columns"]}
-    assert "t" not in filters and header["time"] == "implicit"     # t = i * sample_dt
-    assert filters["hand"] == ("kinematic-zigzag-shuffle" if kinematic
-                               else "delta-zigzag-shuffle")
+    predicted = {c["name"] for c in header["columns"] if "predictor" in c}
+    assert "t" not in {c["name"] for c in header["columns"]} and header["time"] == "implicit"
+    assert predicted == ({"hand", "hand_vel", "tau"} if kinematic else set())
     back = decode_trajectory(msg)
     assert_stored(tr, back)
-    again = decode_trajectory(encode_trajectory(back, 3, model))   # a read trajectory re-encodes
+    again = decode_trajectory(encode_trajectory(back, 3, consts))  # a read trajectory re-encodes
     assert_same(back, again)
-
-
-@pytest.mark.parametrize("choice", [("delta", k) for k in range(1, 9)]
-                         + [("integral", k) for k in range(3)])
-def test_codec_every_predictor_round_trips(model, choice):
-    """Whatever predictor the tuning picks, the arrays come back bit for bit (integration of a
-    derivative holding NaN and infinities included)."""
-    tr = synthetic(model, 5, n=120)
-    tr.qd[30, 0], tr.qdd[31, 1], tr.v_ce[40, 3] = np.nan, np.inf, -np.inf
-    tr.q[50, 1] = np.nan
-    choices = {name: choice for name in TIME_SERIES}
-    msg = _encode_trajectory_buffer(tr, 0, 0, None, choices).tobytes()
-    header, _ = _trajectory_header(msg)
-    jsonschema.validate(header, schemas.TRAJECTORY_HEADER_SCHEMA)
-    filters = {c["name"]: c["filter"] for c in header["columns"]}
-    if choice[0] == "integral":
-        assert filters["q"] == filters["qd"] == filters["l_ce"] == "integral-zigzag-shuffle"
-        assert filters["tau"] == "delta-zigzag-shuffle"       # no derivative stored: fallback
-    assert_stored(tr, decode_trajectory(msg))
-
-
-def test_tuning_picks_the_smallest_encoding(model):
-    tr = arm26.simulate(model, np.full(model.n_muscles, 0.45), duration=0.5)
-    choices = tune_codec(tr)
-    assert set(choices) == set(TIME_SERIES) - {"t"}
-    for name in ("qd", "tau"):
-        sizes = {}
-        for c in [("delta", k) for k in range(2, 9)] + [("integral", k) for k in range(3)]:
-            buf = _encode_trajectory_buffer(tr, 0, 0, None, {name: c})
-            h, start = _trajectory_header(buf.tobytes())
-            col = next(x for x in h["columns"] if x["name"] == name)
-            if col["filter"].startswith(c[0]):
-                sizes[c] = len(zstandard.compress(buf[start + col["offset"]:][:col["nbytes"]]
-                                                  .tobytes(), 1))
-        assert sizes[choices[name]] == min(sizes.values())
 
 
 def test_codec_stores_an_irregular_time_grid(model):
     tr = synthetic(model, 2, n=40)
     tr.t[7] += 1e-9
-    msg = encode_trajectory(tr, 0, model)
-    header, _ = _trajectory_header(msg)
+    msg = encode_trajectory(tr, 0, predict.constants(model))
+    header, _ = trajectory_header(msg)
     assert header["time"] == "column" and header["columns"][0]["name"] == "t"
     assert_stored(tr, decode_trajectory(msg))
 
@@ -227,200 +180,97 @@ def test_codec_refuses_muscle_arrays_of_an_unknown_length(model):
         encode_trajectory(tr)
 
 
-def _encode_v1(traj: Trajectory) -> bytes:
-    """A version 1 message (every array at every sample, filter delta5z-shuffle; format of
-    the first arm26 run files), written independently of arm26.recording."""
-    cols, body, scalars, tuples = [], b"", {}, []
-    for f in traj.__dataclass_fields__:
-        v = getattr(traj, f)
-        if not isinstance(v, np.ndarray):
-            scalars[f] = v
-            if isinstance(v, tuple):
-                tuples.append(f)
-            continue
-        x = v.reshape(v.shape[0], -1).T.copy()           # (k, n) series
-        if f in TIME_SERIES:
-            y = x.view(np.int64).copy()
-            for _ in range(5):
-                y[:, 1:] = y[:, 1:] - y[:, :-1]
-            x = ((y << 1) ^ (y >> 63)).view(np.uint64)
-            filt = "delta5z-shuffle"
-        else:
-            filt = "shuffle"
-        raw = x.view(np.uint8).reshape(x.shape[0], x.shape[1], 8).transpose(0, 2, 1).tobytes()
-        cols.append({"name": f, "dtype": "<f8", "shape": list(v.shape), "filter": filt,
-                     "offset": len(body), "nbytes": len(raw)})
-        body += raw + b"\0" * (-len(raw) % 8)
-    from arm26.recording import _plain
-    header = json.dumps({"version": 1, "index": 0, "columns": cols, "fields": _plain(scalars),
-                         "tuple_fields": tuples, "body_nbytes": len(body)}).encode()
-    head = b"ARM26TRJ" + struct.pack("<I", len(header)) + header
-    return head + b" " * (-len(head) % 8) + body
+#: Constants of the predictions (predict.constants' layout), exact binary fractions.
+PREDICT_CONSTANTS = {"axis": [0.0, -1.0, 0.0], "shoulder": [0.0, 0.0, 0.0],
+                     "elbow": [0.0, 0.0, -0.3125], "hand": [0.0, 0.0, -0.59375],
+                     "qref": [0.0, 0.125], "J1": 0.25, "J2": 0.078125, "K": 1.625, "AB": 0.0625,
+                     "AxB": 0.0009765625, "Pw": 0.3125, "aPw": -8.4375, "Bw": 0.015625,
+                     "aBw": -2.875}
+#: SHA-256 of the predictions of PREDICT_CONSTANTS from the inputs of the test below: the
+#: predictions use IEEE-754 + - * only, so these bits are the same on every machine (a
+#: decoder computing them differently would fail the message's CRC, not return wrong values).
+PREDICT_DIGEST = "a0b11628cef6ef4fd5130839fe24cf3e650592f19b62e02f60ef4a2504f15ef3"
 
 
-def test_codec_reads_version_1_messages(model):
-    """Files written before the muscle series went to 100 Hz still read, every array at every
-    sample."""
-    tr = synthetic(model, 4, n=60)
-    back = decode_trajectory(_encode_v1(tr))
-    assert_same(tr, back)
-    assert compare_trajectories(back, tr) == (0.0, "")
-
-
-#: A version 2 trajectory message (format arm26.run/2, written by arm26 before the muscle series
-#: became optional), zstd-compressed, base64: synthetic(model, 21, n=20) with hand[7, 0] and
-#: q[9, 1] NaN, q, qd and l_ce integrated, hand and hand_vel kinematic, the rest differenced.
-V2_MESSAGE = """
-KLUv/WDgFtVkAFSmQVJNMjZUUkpuCwAAeyJ2ZXJzaW9uIjoyLCJpbmRleDAsInRpbWUiOiJpbXBsaWNpdCIsIm11
-c2NsZV9leSI6NSwiY29sdW1ucyI6W3sibmFxZHR5cDxmOHNoYVsyXSwicmF0ZnVsbGZpbHRlcm50ZWdyYWwtemln
-emFnLXNodWZmbGVvZmZzZXQiOjBieXRlM29yZGVyaXZhdGl2ZGguMDB3ZWlnaHQwLjMyOTg2MSwwLjk5MDk3MjMs
-LTAuNTU0MTY3LDM0MTIwMTM4OTAxODc1dW5pdHJhZCJ9LGQzMjEvc2RlbHRhNjQ1XjJoYW5raW5lbWM5NnByZWRp
-Y3Rvcm1fdmVsMTI4dTZzdDYwNDhnYW1tYTQsMTY0ODE5MjMxYWN0ODQwbF9jZTIwMzJ2MTRsX210dWY2MDhOdGF1
-MjgwNiB1MDMxMl1lbGR7dSJva3RsZV8zODAwNWFtcDIiU0FWU1JNRUZFQmpvb3VsZWxib3dkdW5ldGFzdGVwX2Nh
-NS4wfX11W2JvZHlfMTY4LGF4aTAsLTEwLTU5ODAxcXJlZmNvbXBvbmVufX0gYmXEfEyIVjRmzDbKLp6uVkhaJngJ
-2TgvL029+QYfSYXZRtF9TURmtRXnQJ5E6MBB8KBSBrx1L+yrbC/0wTbPV1VYSk5LSUdFQkA+Ozk3NTKtRVgAiSee
-rFqtf/9/YxQxSfPlG6szgSMmTgWRF8+x00/MXpF+5edUChDMfHJEgHSR1ULXlWm9RDMIM16KYKA1rkiQZz4V7cSc
-idWfDw8NEA4O0kavMQ0MDAyouwsA219R6QBbdRqS7JHtypTKRisrRoB/f4Bka4x28FLehEpyHqIg9DQu6JL+OPJ2
-2gAEuEP+r3BktJQ88fusYHddKik/0vjNHvNVQbWvLjCytDQwppVBJIBTJNbAiVEW2JhWEcl/M+SSPsEPNzk7PD5A
-QkRFR0lLTE5QUVNVHOoAERGAgPw92sjYkkIiekZICgh+khjkinDOqGq4w20B1pNswfBYV0uTjZULS7JlqQml9AOw
-GTYHjcm6Yb7SnSBaTJEEBO7YxayWf2hQOCAI79a9pIpwT7OJiIdP9g0NQqVps7r7QckBl785jdEvhbklPbOzsotp
-nnJycXFwb29ubW1sa2tqablddOJZAeWM5bZDACcb8mZNr8bI2Lhllp2WZQH9AdIhndX0qKzEzLDW3srk7NgE4hLi
-OoiTudkJCqn2k4pVNxNL+iLDIyRa30pK4ohpY42rjWOvXe2ZY5dJkJ8GVxsRP2sL6SvjOT9Eoy9le5/5hYlZWBdI
-T7zK6kfqOMgc+CcLCM/mk8XcaFB+xtIJe+aen/Dk3ktVLuiX74rFy8joV0HPUBTBXDpcdYpLwpQ3mBrEnKjvdkOY
-S3KZ1hBIfjDk/0NvmsLpDjFTc5AGBQQCAf/9uflK9vTy8O7t6+nn5f/+/oBi2kbiFtzQHNK3zoqG7KLK9P7Ojm/2
-VvUy7y2S9KM3cl53ZnHvs3Y9MUIR2f4DloXIC+l3vXiPEjtwQGb7eYw3gGz9OiebJ0Uo11ev5P0B9u+nUe59/3Pb
-NQzB8xgvOjcnCuGpc2hdUUY6LyMYOwD06d3RxbmtoJQglJOA/3MbR3ND4+F7e9vl4Y0Jj9HzgUci/41LDAry76Z1
-FjKjq41l/6LcRnbBDUqeYiGauneRDLRa+LHPxSi0tkTmpY2qB6+v3ec4EYGTVtYhRU6enp6go6ets7tyz9zq+Qod
-MUhgeh0jKS81O0FHTWNZX2Vrcnh+hIqQHggePv6ECDyC1mKoE9auMCzeWLqyDHI2ocL77vCQPQG0VmDG7dnTLT10
-pgGAPMco5Ak1n/Ms8kSqYFg8a/y6xEcA8TTzcgQUgsCWY/Y3IME+0MYG1Ge4xILvBLtz+niDFSu+yUk3kIUv2oQu
-2IEr04sjy3IZv2QJrlL1VldXWFlZWltbG11dXl9fYGFhYmJoGDP5DEWDR2paNzYP8nYd8vgCzmRkj2kSch6lnIIZ
-xqqhPYHbvO7lyeU/3IvmIY/EA9VEL9Ia/6DAUD7LWgf01uYAhg6H2I+QDyN8G7t2Q3Rn24+lUbXtqOe5mWD/R5NL
-An/+fwCgXyAfPooq2cSUAnw4CM4Z2tUxacXJCs0uZjQB8HnAVIKLtqiKK5LlvAEEQwu+bgIIHhYA9Oj0Vrt6axhk
-gtKl3zWtPNrBzhFYlwDCnNoA8uXyekPmSR+7Tok6EF0Bdru/ZmL1MwOsVKkA37/fYL+MiL2XdrgAVo/GJnyVRELJ
-6ivYpMMAkyeTXNcetr7iS1x0Juzgka4GLsxGMspjxwhjgAKCGuU2Itiknnh3TEMu/BmyRCzVbT4azq8Ao0ajHPOc
-NDfPZfPdGuy6AzimFUrHQARTx3IAkSGQXrVAl8iASVX37nCS+rIWeVMbswMgZkYAvHi8YnnOO+bX033xNvbLsF2Z
-VKt6TQJkzmoA2LDYNhvytrNaVl/QPP07O420rCKT9vrtgQEBeXkw7bERwwuxzr2lfkod8//zlthJQ9QMAQFyegox
-L18dVfn6WemsBXKS/Emy4tbTGKcAAHlzgJlaKBiEiQT2tILqtXIm+jGElZq26wEBfG0qdwZ6RkwgPi/XgS/kXT5c
-IqLg2hr9AAB6cuRdM0mQrg1+ANgusr2ehZGo+kI3aQQAAHR2dytzCxS0hqszjrnyJL+p+yvMxjHzaqAAjOWNAADI
-yzqC19Yccd6jFNLemkIe75yLAHTjbgDt2u2zVbMFkkEtVPfoUDQ+BxRopdF1AI3kjQAewh4AgP+AAIUOyWuM+E50
-Sy6OT8wRrgr8p7ABZdFrAPHi8Zu9iQHRJ3kjyvfs0WQASk4Wdq8BuITDABPYE2DhCtyL0ghfWibC8t24pbcA4sQD
-nS2PAKZNppDxshqeeFqFIPlJPz0HKDxCOwwBdvqEAJ06nQczezfEFxtgWJbgsyrosAZ5vrkAFtUTAD+BPztnBy94
-Oo2piYJgYSqxEJisDjsAh+6KADuIOwyXqKjhgxpO3KGMNHPzPSpyFKIA/Pv+AMuXyw6v6HajDcDlxa3ZO3otXAII
-oY8AeO523sGebBzZJUuTqrjNwE+ODKCsDgChRKMA4MHgHh7UDBlabSTG34Sd9XVpEileKghstt8AA/gDAIH9gQBM
-SsySZbVwpW7dWebb5yHie6QwaHmNujr/Af5UfjoagzenHD9dIBFt1uF/17oPE3Gy2wAO4g4UNBzW7DhSoV2IeE7H
-Q4huN8hOAUQfnQAE9wTgJta6xYipfMgLhttAioIA6ep7CobmkAAQ3hCorPTuopGRavryQF+jSSb4IknSB/wzzQAL
-6As8c/UGLoMEESg/OBkPGgcVFgcLEHkPSKttNs1Bkrs98w1mzEI0UQYIFjrT9KAxfFpjsGT3ERH3ZICB/PyBgLDF
-cVgU8QsDGC8sHwoLFCMgIygxinsBTBL1Q8DjsofXUran5VwMQm9cXhaIwkcTEKJk9hISPnKxzcpknGGwrPliNj22
-id9bojEZLJGzZoo5lblNhoE+ppO3MHGDM3hgPz8/Pz8/gQeo4SSDSikRkXhEUkHaMZkxyinM5gGyYSxjGI5lDLHI
-oBGJRkTiRIKUFhRUB0f+du+45HDch6dPoYgcfeie6NbN80z+AfPDKdpRzHGeR448x4vmEfuD85n7c4cTxQDqw4fd
-JUR6p2ye2D2w454e5v7E71xf+S+7/7HE84j4WIrnaFTKGJJrXDZ2beUId9phKyMOwOXfVZ/SAF0Z+cr5xsBLxh9E
-vUJQYrL/lwLGJVjNrWZWAXmAkIL1jXvEc6bU2hj1s0YDppDaME8RlriozLV4CijQNNMw8CYVfamHwGY0v4raUnsh
-sSxUf55cHcaZ65SkhV6EXoKbaZF6c8HQqgrY6/4lSRlOVPgx3qWoFWClnHKDDbaQMZu6Hn5Dd0hhzTs0RCS8xP12
-xhsCfyvBZB7v2uszZZwFy2595UbebgrLNKEGUO8ZEYfSKSaaBi39Ml73CmFxgNRcKpQ16QDHy43vyg4pTYmFRjwJ
-8gcQHhQMsZiSjEMvHTpq9ySWRGf0pu7fzjpBEhcgKpAASeB8QFJZDypqdTlIg/7TnrIGfNDvGka8KjQPaJEkK454
-wvd4WyA46ZQsVJoEVA6+kVrEDq0mNUEP9TFSJFUDIvGoMl4fl7LhHdNO3l2SH/JW60vbURNelSBCi5FbrqyI9DIQ
-OXyYFEPTWKsgjOJJXqKkh04PDZYAarLz70jDl4uQ4fbRCo10lmGmM5TM3tSCQCj875diW6HMb7jsBsn2dNjzL9yX
-5wc=
-"""
-
-
-def test_codec_reads_version_2_messages(model):
-    """A message written by the format-2 writer decodes to the arrays it stored: every
-    full-rate array, the muscle arrays exactly at 100 Hz (its prediction of the NaN-fed hand
-    included, which version 3 would have replaced by 0)."""
-    import base64
-
-    msg = zstandard.decompress(base64.b64decode("".join(V2_MESSAGE.split())))
-    header, _ = _trajectory_header(msg)
-    assert header["version"] == 2 and "crc32" not in header
-    assert {c["filter"] for c in header["columns"]} >= {"integral-zigzag-shuffle",
-                                                        "kinematic-zigzag-shuffle"}
-    tr = synthetic(model, 21, n=20)
-    tr.hand[7, 0] = np.nan
-    tr.q[9, 1] = np.nan
-    back = decode_trajectory(msg)
-    assert_stored(tr, back)
-    assert back.meta["muscle_series"] == "exact"
-
-
-def test_predictors_are_reproducible_and_accurate(model):
-    """sin/cos of the kinematic predictor are within 1 ulp of libm's, and the bits of the
-    kinematic and integration predictions are the ones fixed here: a file decodes to the same
-    bits on every IEEE-754 machine."""
+def test_predictions_are_reproducible_and_accurate(model):
+    """sin/cos are within 1 ulp of libm's; the predictions' bits are the stored digest; on a
+    simulated episode hand, hand_vel and tau are predicted to rounding."""
     x = np.linspace(-12.0, 12.0, 20001)
-    s, c = _sincos(x)
+    s, c = predict.sincos(x)
     assert np.max(np.abs(s - np.sin(x)) / np.spacing(1.0)) <= 1.0
     assert np.max(np.abs(c - np.cos(x)) / np.spacing(1.0)) <= 1.0
-    kin = {"axis": [0.0, -1.0, 0.0], "shoulder": [0.01, 0.0, 0.02], "elbow": [0.0, 0.0, -0.335],
-           "hand": [0.0, 0.0, -0.598], "qref": [0.0, 0.1], "components": [0, 2]}
     i = np.arange(97.0)                # inputs from exact arithmetic only
     q = np.column_stack([-1.0 + 0.0375 * i, 2.6 - 0.027 * i])
     qd = np.column_stack([-9.0 + 0.1875 * i, 0.5 - 0.0101 * i * i])
-    hand, vel = _predict_hand(kin, q, qd)
-    digest = hashlib.sha256(hand.tobytes() + vel.tobytes()).hexdigest()
-    assert digest == KINEMATIC_DIGEST
-    steps = _integral_steps(qd, 0.002, _AM6)
-    assert hashlib.sha256(steps.tobytes()).hexdigest() == INTEGRAL_DIGEST
-    assert steps[10:].tobytes() == (0.002 * sum(_AM6[j] * qd[10 - j:97 - j] for j in
-                                               range(6))).tobytes()
-    dyn = {"J1": 0.25, "J2": 0.078, "K": 1.65, "AB": 0.06, "AxB": 0.001, "Pw": 0.3,
-           "aPw": -8.43, "Bw": 0.02, "aBw": -2.9, "qref": [0.0, 0.1]}
     qdd = np.column_stack([3.0 - 0.125 * i, -7.5 + 0.0625 * i])
-    tau = _predict_tau(dyn, q, qd, qdd)
-    assert hashlib.sha256(tau.tobytes()).hexdigest() == DYNAMIC_DIGEST
+    q[5, 0], qd[7, 1] = np.nan, np.inf                   # non-finite predictions become 0
+    p = predict.predict(PREDICT_CONSTANTS, q, qd, qdd)
+    digest = hashlib.sha256(b"".join(p[k].tobytes() for k in ("hand", "hand_vel", "tau")))
+    assert digest.hexdigest() == PREDICT_DIGEST
+    assert p["hand"][5].tolist() == [0.0, 0.0] and p["tau"][7, 0] == 0.0
     tr = arm26.simulate(model, np.full(model.n_muscles, 0.4), duration=0.2)
-    from arm26.recording import _kinematics
-    hand, vel = _predict_hand(_kinematics(model), tr.q, tr.qd)
-    assert np.max(np.abs(hand - tr.hand)) < 1e-15 and np.max(np.abs(vel - tr.hand_vel)) < 1e-14
+    p = predict.predict(predict.constants(model), tr.q, tr.qd, tr.qdd)
+    assert np.max(np.abs(p["hand"] - tr.hand)) < 1e-15
+    assert np.max(np.abs(p["hand_vel"] - tr.hand_vel)) < 1e-14
     # tau = M(q) qdd + c(q, qd) + g(q): what MuJoCo's forward dynamics inverted, to rounding
-    tau = _predict_tau(_dynamics(model), tr.q, tr.qd, tr.qdd)
-    assert np.max(np.abs(tau - tr.tau)) < 1e-12 * np.max(np.abs(tr.tau))
-
-
-def test_compiled_predictors_give_the_reference_bits(model):
-    """The writer's compiled sin/cos, kinematic, dynamic and integration predictions are the
-    numpy references (one IEEE-754 operation at a time), bit for bit, NaN and infinities
-    included: a file decodes to the same arrays whichever computed its predictions."""
-    rng = np.random.default_rng(8)
-    x = np.concatenate([np.linspace(-40.0, 40.0, 30001), rng.normal(0.0, 1e4, 2000),
-                        np.pi / 4 * np.arange(-64, 65), [np.nan, np.inf, -np.inf, -0.0, 0.0,
-                                                         5e-324, 1e300, 2.0 ** 22]])
-    for a, b in zip(_sincos(x), _sincos_numpy(x), strict=True):
-        assert a.tobytes() == b.tobytes()
-    q = rng.uniform(-3.0, 3.0, (3000, 2))
-    q[5], q[6, 1] = np.nan, np.inf
-    arrays = {"q": q, "qd": rng.normal(0.0, 8.0, (3000, 2)),
-              "qdd": rng.normal(0.0, 90.0, (3000, 2))}
-    kin = rec._kinematics(model)
-    tilted = {**kin, "axis": [0.1, -0.99, 0.0995], "components": [0, 1]}
-    for k, d in ((kin, _dynamics(model)), (tilted, None), (None, _dynamics(model))):
-        a, b = _arm_predictions(k, d, arrays), _arm_predictions_numpy(k, d, arrays)
-        assert a.keys() == b.keys() and a
-        assert all(a[n].tobytes() == b[n].tobytes() for n in a)
-    for n in (1, 2, 5, 6, 7, 300):
-        a, f = rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
-        p = np.zeros_like(a)
-        p[1:] = a[:-1] + _integral_steps(f, 0.002, _AM6)[1:]
-        got = np.empty_like(a)
-        _integral_prediction(a, f, 0.002, _AM6_A, got)
-        assert got.tobytes() == p.tobytes()
-
-
-KINEMATIC_DIGEST = "cd55644dadf7ecdd52ea4724e8979fcb8e6d6a44a1a3eb5e5b908dd012fc631c"
-INTEGRAL_DIGEST = "7314f04e306302fc08b89b4b8631b43bfb6a0c45314693b130f6f00df96aea8c"
-DYNAMIC_DIGEST = "8c8c86aa6176dcf8ee17d4ae6c58578916668f93dcf4202e7758bf8b595a07b8"
+    assert np.max(np.abs(p["tau"] - tr.tau)) < 1e-12 * np.max(np.abs(tr.tau))
 
 
 def test_codec_on_a_simulated_episode(model):
     tr = arm26.simulate(model, np.full(model.n_muscles, 0.3), duration=0.3)
-    assert_stored(tr, decode_trajectory(encode_trajectory(tr, 0, model)))
+    assert_stored(tr, decode_trajectory(encode_trajectory(tr, 0, predict.constants(model))))
+
+
+def _foxglove_parsable(schema: dict, where: str = "") -> None:
+    """What Foxglove's JSON-schema topic parser accepts: every object lists its properties,
+    every property has one plain type (no anyOf/oneOf/type lists)."""
+    assert not {"anyOf", "oneOf", "allOf"} & set(schema), where
+    assert isinstance(schema.get("type"), str), where
+    if schema["type"] == "object":
+        assert isinstance(schema.get("properties"), dict) and schema["properties"], where
+        for k, v in schema["properties"].items():
+            _foxglove_parsable(v, f"{where}.{k}")
+    if schema["type"] == "array":
+        _foxglove_parsable(schema["items"], f"{where}[]")
 
 
 def test_schemas_are_valid_json_schemas(model):
-    for s in (schemas.SUMMARY_SCHEMA, schemas.RUN_SCHEMA, schemas.FRAME_TRANSFORMS_SCHEMA,
-              schemas.SCENE_UPDATE_SCHEMA, schemas.TRAJECTORY_HEADER_SCHEMA,
-              schemas.state_schema(model.joint_names, model.muscle_names)):
+    arm26_schemas = (schemas.EPISODE_SCHEMA, schemas.RUN_SCHEMA,
+                     schemas.state_schema(model.joint_names, model.muscle_names))
+    for s in arm26_schemas + (schemas.TRAJECTORY_HEADER_SCHEMA,
+                              schemas.foxglove_schema("SceneUpdate"),
+                              schemas.foxglove_schema("FrameTransforms")):
         jsonschema.Draft202012Validator.check_schema(s)
+    for s in arm26_schemas:
+        _foxglove_parsable(s, s["title"])
+    # the fields the constrained optimisation adds are typed
+    props = schemas.EPISODE_SCHEMA["properties"]
+    assert {k: props[k]["type"] for k in ("rest_gap", "rest_x", "rest_z", "feasible")} == {
+        "rest_gap": "number", "rest_x": "number", "rest_z": "number", "feasible": "boolean"}
+    config = schemas.RUN_SCHEMA["properties"]["config"]["properties"]
+    assert config["constraint"]["type"] == "string" and config["tol"]["type"] == "number"
+    # Foxglove's published schemas, verbatim: SceneEntity requires every primitive list
+    entity = schemas.foxglove_schema("SceneUpdate")["properties"]["entities"]["items"]
+    assert {"metadata", "arrows", "models", "texts"} <= set(entity["required"])
+
+
+def test_json_messages_keep_what_javascript_cannot_hold():
+    """Non-finite floats, integers beyond 2^53 and nulls are left out of a JSON message's typed
+    fields and listed in "literals"; reading restores them exactly."""
+    from arm26.recording.common import message_json, message_value
+    obj = {"J_total": math.nan, "u": [0.5, 0.25], "endpoint": [math.inf, 0.1],
+           "opt": {"state": {"rng": {"state": 2 ** 127 - 1, "inc": 3}}, "a/b~": None},
+           "costs": {"je": -math.inf, "task": 1.0}, "ok": True}
+    data = message_json(obj)
+    plain = json.loads(data)                  # strict JSON: no NaN literal
+    assert "J_total" not in plain and "endpoint" not in plain and plain["u"] == [0.5, 0.25]
+    assert plain["opt"] == {"state": {"rng": {"inc": 3}}} and plain["costs"] == {"task": 1.0}
+    assert sorted(plain["literals"]) == sorted([
+        "/J_total NaN", "/endpoint [Infinity,0.1]", f"/opt/state/rng/state {2 ** 127 - 1}",
+        "/opt/a~1b~0 null", "/costs/je -Infinity"])
+    back = message_value(data)
+    assert math.isnan(back.pop("J_total")) and math.isnan(obj.pop("J_total"))
+    assert back == obj
 
 
 # --------------------------------------------------------------------------- round trip
@@ -486,21 +336,34 @@ def test_official_mcap_reader_and_schemas(run_file, model):
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.message_encoding != "json":
                 assert channel.topic == "/arm26/trajectory"
-                assert channel.message_encoding == schema.encoding == "arm26.columns"
-                jsonschema.validate(_trajectory_header(message.data)[0],
+                assert channel.message_encoding == schema.encoding == "x-arm26-columns"
+                jsonschema.validate(trajectory_header(message.data)[0],
                                     json.loads(schema.data))
                 continue
             assert schema.encoding == "jsonschema"
             if schema.id not in validators:
                 validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
             validators[schema.id].validate(json.loads(message.data))
-    shown = [int(np.isfinite(tr.q[_Viewer.sample_indices(tr)]).all(1).sum()) for tr in trajs]
+    # the published Foxglove schemas, verbatim, on their channels
+    assert {s.name: json.loads(s.data) for s in summary_.schemas.values()
+            if s.name.startswith("foxglove.")} == {
+        "foxglove.SceneUpdate": schemas.foxglove_schema("SceneUpdate"),
+        "foxglove.FrameTransforms": schemas.foxglove_schema("FrameTransforms")}
+    assert all(c.uncompressed_crc != 0 for c in _chunks(path))           # chunk CRCs written
+    shown = [int(np.isfinite(tr.q[Viewer.sample_indices(tr)]).all(1).sum()) for tr in trajs]
     assert counts == {"/arm26/run": 1, "/arm26/episode": 4, "/arm26/trajectory": 4,
                       "/arm26/scene": 4, "/arm26/state": sum(shown),
-                      "/tf": sum(_Viewer.tf_rows(k).size for k in shown)}
-    idx = _Viewer.sample_indices(trajs[0])
+                      "/tf": sum(len(range(0, k, 2)) + (k % 2 == 0) for k in shown)}
+    idx = Viewer.sample_indices(trajs[0])
     assert np.allclose(np.diff(trajs[0].t[idx][:-1]), 0.01)      # 100 Hz
-    assert np.allclose(np.diff(trajs[0].t[idx[_Viewer.tf_rows(idx.size)]][:-1]), 0.02)
+
+
+def _chunks(path: Path) -> list:
+    """The chunk records of a file (mcap's stream reader)."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+    with open(path, "rb") as f:
+        return [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
 
 
 def test_timeline_and_state_values(run_file, model):
@@ -530,8 +393,8 @@ def test_timeline_and_state_values(run_file, model):
 def test_frame_transforms_match_mujoco(model):
     """world -> shoulder -> elbow -> hand composed from the /tf transforms puts the hand where
     MuJoCo does; both joints turn about -y."""
-    viewer = _Viewer(model)
-    assert [c for _, c, _ in viewer.frames] == ["shoulder", "elbow", "hand"]
+    viewer = Viewer(model)
+    assert [c for _, c, *_ in viewer.frames] == ["shoulder", "elbow", "hand"]
     m = model.mj_model
     assert np.allclose(m.jnt_axis, [0, -1, 0])
     rng = np.random.default_rng(3)
@@ -551,23 +414,29 @@ def test_frame_transforms_match_mujoco(model):
 
 
 
-def test_compiled_viewing_rows_match_the_reference(model):
-    """_tf_matrix does frame_poses' operations (the reference checked against MuJoCo above) and
-    state_rows gathers the trajectory's values, in the layout's order."""
-    from arm26.recording import _tf_matrix
+def test_json_rows_render_fixed_decimals():
+    """JsonRows writes each slot with its decimals, right-aligned to one width per call (the
+    leading spaces are JSON whitespace): the numbers of Python's formatting, the same text for
+    -0.0 and 0, a minus sign only when the rounded value is negative."""
+    rows = JsonRows(['{"a":', 3, ',"b":', 0, ',"c":', 5, "}"])
+    X = np.array([[0.0, 0.0, -0.0], [1.5, -12.0, 0.000004], [-0.0004, 123456.0, -3.25],
+                  [-7.0625, 9.0, 1e-7], [999.9995, -1.0, 2.5]])
+    out = rows.render(X)
+    assert len({len(r) for r in out}) == 1
+    for r, x in zip(out, X, strict=True):
+        got = json.loads(r)
+        assert list(got) == ["a", "b", "c"]
+        for k, v, d in zip("abc", x, (3, 0, 5), strict=True):
+            assert got[k] == float(f"{v:.{d}f}"), (k, v)
+    assert out[2].startswith(b'{"a":    0.000,')    # -0.0004 rounds to 0: no sign
+    assert rows.finite_rows(np.array([[np.nan, 1, 1], [1e13, 1, 1], [1, 1, 1]])).tolist() == \
+        [False, False, True]
 
-    viewer = _Viewer(model)
-    rng = np.random.default_rng(4)
-    q = rng.uniform([-0.5, 0.1], [2.0, 2.5], size=(40, 2))
-    stamps = rng.integers(0, 10**12, size=40)
-    out = np.empty((40, viewer.tf_layout.ncols))
-    _tf_matrix(out, q, stamps, *viewer._frame_table)
-    sec, nsec = np.divmod(stamps, 1_000_000_000)
-    ref = np.column_stack([sec, nsec] + [np.column_stack([p, r[:, 1:], r[:, :1]])
-                                         for p, r in viewer.frame_poses(q)])
-    np.testing.assert_allclose(out, ref, rtol=0, atol=1e-15)
+
+def test_state_rows_in_layout_order(model):
+    viewer = Viewer(model)
     tr = synthetic(model, 5, n=120)
-    idx = _Viewer.sample_indices(tr)
+    idx = Viewer.sample_indices(tr)
     X = viewer.state_rows(tr, idx, 7)
     nj, nm = 2, model.n_muscles
     expect = np.column_stack(
@@ -582,9 +451,9 @@ def test_scene_shows_the_segments_trunk_and_bar(model):
     """/arm26/scene holds every visible geom of the model (the capsule segments as a cylinder
     and two end spheres, the trunk box, the bar cylinder) and the hand sphere, each attached to
     the frame of its body."""
-    scene = json.loads(_Viewer(model).scene(1_500_000_000))
-    jsonschema.validate(scene, schemas.SCENE_UPDATE_SCHEMA)
-    shapes = {e["frame_id"]: {k: len(v) for k, v in e.items() if isinstance(v, list)}
+    scene = json.loads(Viewer(model).scene(1_500_000_000))
+    jsonschema.validate(scene, schemas.foxglove_schema("SceneUpdate"))
+    shapes = {e["frame_id"]: {k: len(v) for k, v in e.items() if isinstance(v, list) and v}
               for e in scene["entities"]}
     assert shapes == {"world": {"cubes": 1, "cylinders": 1},
                       "shoulder": {"cylinders": 1, "spheres": 2},
@@ -615,16 +484,16 @@ def test_background_sync_interval(tmp_path, model, monkeypatch):
     first episode and again only once the interval has passed; always at close; the file is the
     same whatever the syncing."""
     synced = []
-    monkeypatch.setattr(rec, "_fdatasync", lambda fd: synced.append(fd))
+    monkeypatch.setattr(recw, "_fdatasync", lambda fd: synced.append(fd))
     clock = [100.0]
-    monkeypatch.setattr(rec, "_monotonic", lambda: clock[0])
+    monkeypatch.setattr(recw, "_monotonic", lambda: clock[0])
     trajs = [synthetic(model, k, n=60) for k in range(4)]
     files = {}
-    for interval in (0.0, rec.SYNC_INTERVAL):
+    for interval in (0.0, recw.SYNC_INTERVAL):
         path = tmp_path / f"s{interval}.mcap"
         with RunWriter(path, CONFIG, model, sync_interval=interval) as w:
             w._pool.shutdown(wait=True)              # run the background syncs at once
-            w._pool = rec.ThreadPoolExecutor(max_workers=1)
+            w._pool = recw.ThreadPoolExecutor(max_workers=1)
             opened = len(synced)
             counts = []
             for k, tr in enumerate(trajs):
@@ -636,7 +505,7 @@ def test_background_sync_interval(tmp_path, model, monkeypatch):
         files[interval] = counts
         assert [e["J_total"] for e in read_run(path).episodes] == [0.0, 1.0, 2.0, 3.0]
     assert files[0.0] == [1, 2, 3, 4]
-    assert files[rec.SYNC_INTERVAL] == [1, 1, 1, 2]   # at 0.4 s, then 1.2 s after it
+    assert files[recw.SYNC_INTERVAL] == [1, 1, 1, 2]   # at 0.4 s, then 1.2 s after it
     with pytest.raises(ValueError, match="sync_interval"):
         RunWriter(tmp_path / "bad.mcap", CONFIG, model, sync_interval=-1)
     def messages(path):
@@ -644,27 +513,29 @@ def test_background_sync_interval(tmp_path, model, monkeypatch):
             return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages(
                 topics=["/arm26/trajectory", "/arm26/state", "/tf", "/arm26/episode"])]
 
-    assert messages(tmp_path / "s0.0.mcap") == messages(tmp_path / f"s{rec.SYNC_INTERVAL}.mcap")
+    assert messages(tmp_path / "s0.0.mcap") == messages(tmp_path / f"s{recw.SYNC_INTERVAL}.mcap")
 
 
-def test_muscle_series_choice_and_old_files(tmp_path, model, monkeypatch):
-    """muscle_series is "viewing" or "exact" (else ValueError); a file without the
-    arm26.recording metadata (written before the choice existed) reads as "exact"."""
+def test_muscle_series_choice_and_older_formats(tmp_path, model):
+    """muscle_series is "viewing" or "exact" (else ValueError); a file of an older format (the
+    format-3 recorder, kept in tools/) gets a message naming its format and what to do."""
     tr = synthetic(model, 1, n=60)
     with pytest.raises(ValueError, match="muscle_series"):
         RunWriter(tmp_path / "bad.mcap", CONFIG, model, muscle_series="float32")
     assert not (tmp_path / "bad.mcap").exists()
-    metadata = rec._McapFile.metadata
-    monkeypatch.setattr(rec._McapFile, "metadata", lambda self, name, data: None if name ==
-                        "arm26.recording" else metadata(self, name, data))
-    write_run(tmp_path / "old.mcap", model, [tr], [1.0], muscle_series="exact")
-    monkeypatch.undo()
-    run = read_run(tmp_path / "old.mcap")
-    assert "arm26.recording" not in run.metadata and run.muscle_series == "exact"
-    assert_stored(tr, run.trajectory(0), mode="exact")
     write_run(tmp_path / "new.mcap", model, [tr], [1.0])
     meta = read_run(tmp_path / "new.mcap").metadata["arm26.recording"]
-    assert meta["muscle_series"] == "viewing" and meta["trajectory_version"] == "3"
+    assert meta["muscle_series"] == "viewing" and meta["trajectory_version"] == "4"
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tools"))
+    try:
+        import recording_v3_baseline as v3
+    finally:
+        sys.path.pop(0)
+    with v3.RunWriter(tmp_path / "v3.mcap", CONFIG, model) as w:
+        w.write_episode(0, tr, summary(tr, 1.0))
+    with pytest.raises(RecordingError, match=r"v3\.mcap: file format 'arm26\.run/3'.*reads "
+                                             r"arm26\.run/4 only\. Re-run"):
+        read_run(tmp_path / "v3.mcap")
 
 
 # --------------------------------------------------------------------------- corruption
@@ -698,40 +569,42 @@ def test_not_mcap_and_corrupted_files(tmp_path, run_file, model):
         read_run(other)
 
     run = read_run(path)
-    ref = run._index.episodes[1].chunk        # inside episode 1's trajectory chunk
-    bad = _flip(path, tmp_path / "bad_traj.mcap", ref.offset + ref.length // 2)
+    start, length = _span(path, run._refs[1].data[0].offset)    # episode 1's trajectory chunk
+    bad = _flip(path, tmp_path / "bad_traj.mcap", start + length // 2)
     damaged = read_run(bad)                   # found when that trajectory is read
     assert len(damaged) == 4
-    with pytest.raises(RecordingError, match=r"bad_traj\.mcap.*corrupted"):
+    with pytest.raises(RecordingError, match=r"bad_traj\.mcap: episode 1: damaged"):
         damaged.trajectory(1)
-    with pytest.raises(RecordingError, match=r"bad_traj\.mcap"):
+    with pytest.raises(RecordingError, match=r"bad_traj\.mcap: episode 1"):
         read_run(bad, validate=True)
     damaged.trajectory(0)                     # the other episodes stay readable
 
     data = path.read_bytes()
     xml_at = data.find(model.xml.encode()[:200])
     bad = _flip(path, tmp_path / "bad_model.mcap", xml_at + 100)
-    with pytest.raises(RecordingError, match=r"bad_model\.mcap.*attachment"):
+    with pytest.raises(RecordingError, match=r"bad_model\.mcap.*(SHA-256|corrupted)"):
         read_run(bad)
-    # episode 1's summary is the second chunk after its trajectory chunk (trajectory, viewing
-    # channels, summary): damage it and read_run itself fails
-    offsets = sorted(_chunk_offsets(path))
-    summary_chunk = [o for o in offsets if o > ref.offset][1]
-    bad = _flip(path, tmp_path / "bad_summary.mcap", summary_chunk + 5)
-    with pytest.raises(RecordingError, match=r"bad_summary\.mcap"):
+    # damage episode 2's summary chunk: read_run itself fails, naming the episode
+    start, length = _span(path, run._refs[2].summary_chunk.offset)
+    bad = _flip(path, tmp_path / "bad_summary.mcap", start + length - 3)
+    with pytest.raises(RecordingError, match=r"bad_summary\.mcap: episode 2: damaged summary"):
         read_run(bad)
-
-
-def _chunk_offsets(path: Path) -> list[int]:
-    """File offsets of the compressed records of every chunk (via the mcap reader)."""
-    out = []
+    # damage the summary section: the file is indexed by walking it, with a warning
     with open(path, "rb") as f:
-        s = make_reader(f).get_summary()
-        for ci in s.chunk_indexes:
-            f.seek(ci.chunk_start_offset + 9 + 28)
-            (clen,) = struct.unpack("<I", f.read(4))
-            out.append(ci.chunk_start_offset + 9 + 32 + clen + 8)
-    return out
+        f.seek(-8 - 20, 2)
+        summary_start = struct.unpack("<Q", f.read(8))[0]
+    bad = _flip(path, tmp_path / "bad_index.mcap", summary_start + 40)
+    with pytest.warns(RuntimeWarning, match="summary section is damaged"):
+        again = read_run(bad)
+    assert again.episodes == run.episodes
+    assert_same(again.trajectory(3), run.trajectory(3))
+
+
+def _span(path: Path, offset: int) -> tuple[int, int]:
+    """(start, length) of the record at ``offset``."""
+    with open(path, "rb") as f:
+        f.seek(offset)
+        return offset, 9 + struct.unpack("<BQ", f.read(9))[1]
 
 
 def test_every_truncation_reads_a_prefix(tmp_path, model):
@@ -856,9 +729,9 @@ def test_resume_a_finished_run_and_checks(tmp_path, model):
         warnings.simplefilter("error")            # a finished file resumes without warning
         w = RunWriter.resume(path)
     assert w.n_episodes == 2
-    rec = w.write_episode(2, trajs[2], summary(trajs[2], 0.5))
-    assert rec["best_index"] == 2 and rec["is_best"]
-    assert rec["t_start_ns"] > w.episodes[1]["t_start_ns"]
+    s = w.write_episode(2, trajs[2], summary(trajs[2], 0.5))
+    assert s["best_index"] == 2 and s["is_best"]
+    assert s["t_start_ns"] > w.episodes[1]["t_start_ns"]
     w.close()
     run = read_run(path)
     assert len(run) == 3 and run.complete
@@ -1002,7 +875,7 @@ def test_compare_trajectories(model):
     assert compare_trajectories(a, b) == (0.0, "")              # NaN equals NaN
     b.q[-1, 0] = 1.0
     assert compare_trajectories(a, b) == (math.inf, "q")
-    stored = decode_trajectory(encode_trajectory(a, 0, model))
+    stored = decode_trajectory(encode_trajectory(a, 0, predict.constants(model)))
     assert compare_trajectories(stored, a)[0] == 0.0            # muscles at the stored rows
     b = synthetic(model, 3, n=51)
     assert compare_trajectories(stored, b)[1].startswith("n (50 vs 51")
@@ -1010,8 +883,7 @@ def test_compare_trajectories(model):
     assert compare_trajectories(stored, b)[1].startswith("status")
     # muscle arrays stored to a precision: differences within it do not count, NaN (a sample
     # the viewing channel lacks) is not compared, an array not recorded (None) is left out
-    view = decode_trajectory(encode_trajectory(a, 0, model, muscle_series="viewing",
-                                               muscle_precision=VIEW_PRECISION))
+    view = decode_trajectory(encode_trajectory(a, 0, None, muscle_series="viewing"))
     assert np.isnan(view.act).all() and view.meta["muscle_precision"] == VIEW_PRECISION
     assert compare_trajectories(view, a) == (0.0, "")
     view.act[:] = a.act[::5] + 4e-6

@@ -1,3 +1,5 @@
+# The format-3 recorder (arm26.run/3) as it was before issue 13, kept as the baseline of
+# tools/compare_recording.py (run with tools/ on sys.path). Not part of the package.
 """One MCAP file per optimisation run: writer, reader, resume (docs/recording.md).
 
 A run file (format ``arm26.run/3``) holds
@@ -54,6 +56,7 @@ from typing import Any
 
 import numba
 import numpy as np
+import schemas_v3_baseline as schemas  # tools/: run with tools on sys.path
 import zstandard
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.exceptions import McapError
@@ -74,9 +77,8 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from . import schemas
-from .model import ArmModel, load_model_from_string
-from .trajectory import TIME_SERIES, Trajectory
+from arm26.model import ArmModel, load_model_from_string
+from arm26.trajectory import TIME_SERIES, Trajectory
 
 __all__ = ["RecordingError", "RunWriter", "Run", "read_run", "encode_trajectory",
            "decode_trajectory", "muscle_time", "muscle_every", "resimulate",
@@ -1370,7 +1372,7 @@ def simulation_settings(traj: Trajectory) -> dict:
     sample_dt, time_cap, settle_speed, settle_hold, start_window, muscle_forces)."""
     import inspect
 
-    from . import sim
+    from arm26 import sim
 
     params = inspect.signature(sim.simulate).parameters
     return {k: v for k, v in (traj.meta or {}).items()
@@ -1379,7 +1381,7 @@ def simulation_settings(traj: Trajectory) -> dict:
 
 def resimulate(model: ArmModel, traj: Trajectory) -> Trajectory:
     """The episode of ``traj`` simulated again: same model, u, duration and settings."""
-    from . import sim
+    from arm26 import sim
 
     return sim.simulate(model, traj.u, duration=traj.duration, **simulation_settings(traj))
 
@@ -1780,7 +1782,7 @@ def environment() -> dict[str, str]:
     import mujoco
     import scipy
 
-    from . import __version__
+    from arm26 import __version__
 
     def ver(mod) -> str:
         return str(getattr(mod, "__version__", "unknown"))
@@ -2143,7 +2145,7 @@ class RunWriter:
 
     def _open(self, env: dict[str, str], resumes: list[dict]) -> None:
         """Start a fresh MCAP file at ``<path>.tmp`` with metadata, model and channels."""
-        from . import __version__
+        from arm26 import __version__
 
         self._tmp = self.path.with_name(self.path.name + ".tmp")
         self._file = open(self._tmp, "wb")  # noqa: SIM115 (kept open for the run)

@@ -1,0 +1,279 @@
+"""The Foxglove channels of an episode: ``/arm26/state`` (100 Hz), ``/tf`` (50 Hz,
+``foxglove.FrameTransforms``) and ``/arm26/scene`` (once, ``foxglove.SceneUpdate``).
+
+/arm26/state and /tf are JSON with fixed decimals (common.DECIMALS). Their ~700 messages per
+episode are rendered for all rows at once with numpy (:class:`JsonRows`): each number is a
+right-aligned field of one width per episode, so every message of an episode has the same
+length and zstd finds the repeated text at one offset.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numba
+import numpy as np
+
+from ..model import ArmModel
+from ..trajectory import Trajectory
+from .common import DECIMALS, TF_EVERY, VIEW_RATE
+
+_POW = 10 ** np.arange(18, dtype=np.int64)
+#: Largest |value| * 10^decimals rendered (int64 digit arithmetic); rows beyond are left out.
+_LIMIT = 1e15
+
+
+class JsonRows:
+    """A JSON text with numeric slots: ``parts`` alternates literal text and the decimals of a
+    slot (``str``, ``int``, ``str``, ..., ``str``); :meth:`render` fills the slots of many rows."""
+
+    def __init__(self, parts: list):
+        self.lits = [p.encode() for p in parts[0::2]]
+        self.decs = np.array(parts[1::2], dtype=np.int64)
+
+    def finite_rows(self, X: np.ndarray) -> np.ndarray:
+        with np.errstate(invalid="ignore", over="ignore"):
+            return np.all(np.abs(X * 10.0 ** self.decs) < _LIMIT, axis=1)
+
+    def render(self, X: np.ndarray) -> list[bytes]:
+        """One JSON text per row of X (n, slots); X must pass :meth:`finite_rows`."""
+        n = X.shape[0]
+        if n == 0:
+            return []
+        V = np.rint(X * 10.0 ** self.decs).astype(np.int64)
+        top = np.abs(V).max(axis=0)
+        digits = np.maximum(np.searchsorted(_POW, top, side="right"), self.decs + 1)
+        width = digits + (self.decs > 0) + (V < 0).any(axis=0)   # digits, '.', '-'
+        template, pos = [], []
+        for text, w in zip(self.lits, width, strict=False):
+            template.append(text)
+            pos.append(sum(map(len, template)))
+            template.append(b" " * int(w))
+        template.append(self.lits[-1])
+        out = np.empty((n, sum(map(len, template))), dtype=np.uint8)
+        out[:] = np.frombuffer(b"".join(template), dtype=np.uint8)
+        _fill(out, V, np.array(pos, dtype=np.int64) + width, self.decs)
+        buf, size = out.tobytes(), out.shape[1]
+        return [buf[i * size:(i + 1) * size] for i in range(n)]
+
+
+@numba.njit(cache=True)
+def _fill(out, V, ends, decs) -> None:  # pragma: no cover (compiled)
+    """Write V[i, j] / 10^decs[j] right-aligned, ending before out[i, ends[j]]."""
+    for i in range(V.shape[0]):
+        for j in range(V.shape[1]):
+            v, e, d = V[i, j], ends[j], decs[j]
+            a = -v if v < 0 else v
+            k = 0
+            while a > 0 or k <= d:
+                if k == d and d > 0:
+                    e -= 1
+                    out[i, e] = 46                     # '.'
+                e -= 1
+                out[i, e] = 48 + a % 10
+                a //= 10
+                k += 1
+            if v < 0:
+                out[i, e - 1] = 45                     # '-'
+
+
+def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate (..., 3) vectors by (..., 4) unit quaternions (w, x, y, z)."""
+    w, u = q[..., :1], q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+class Viewer:
+    """Builds the viewing messages of one model."""
+
+    def __init__(self, model: ArmModel):
+        import mujoco
+
+        m = model.mj_model
+        self.model = model
+        parts: list = [""]
+
+        def lit(text: str) -> None:
+            parts[-1] += text
+
+        def slot(key: str) -> None:
+            parts.extend([DECIMALS[key], ""])
+
+        def obj(key: str, names, dec: str) -> None:
+            lit(f',"{key}":{{')
+            for i, name in enumerate(names):
+                lit(("," if i else "") + f"{json.dumps(name)}:")
+                slot(dec)
+            lit("}")
+
+        lit('{"episode":')
+        slot("episode")
+        lit(',"t":')
+        slot("t")
+        for key in ("q", "qd", "tau"):
+            obj(key, model.joint_names, key)
+        lit(',"hand":{')
+        for key, dec in (("x", "pos"), ("z", "pos"), ("speed", "speed")):
+            lit(("," if key != "x" else "") + f'"{key}":')
+            slot(dec)
+        lit("}")
+        for key in ("u", "gamma", "act", "l_ce", "f_mtu"):
+            obj(key, model.muscle_names, key)
+        lit("}")
+        self.state = JsonRows(parts)
+
+        def frame(b: int) -> str:          # a body's frame: its joint's name, or the body's
+            if b == 0:
+                return "world"
+            for j in range(m.njnt):
+                if m.jnt_bodyid[j] == b:
+                    return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
+            return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}"
+
+        self.frame = frame
+        # per frame: parent, child, joint (-1: fixed), position and quaternion in the parent
+        self.frames = []
+        for b in range(1, m.nbody):
+            joints = [j for j in range(m.njnt) if m.jnt_bodyid[j] == b]
+            self.frames.append((frame(int(m.body_parentid[b])), frame(b),
+                                joints[0] if joints else -1, m.body_pos[b].copy(),
+                                m.body_quat[b].copy()))
+        sid = model.hand_site_id
+        self.frames.append((frame(int(m.site_bodyid[sid])), "hand", -1, m.site_pos[sid].copy(),
+                            m.site_quat[sid].copy()))
+        self._jnt = [(m.jnt_pos[j].copy(), m.jnt_axis[j].copy(),
+                      float(m.qpos0[m.jnt_qposadr[j]])) for j in range(m.njnt)]
+        parts[:] = ['{"transforms":[']
+        for i, (parent, child, *_) in enumerate(self.frames):
+            lit(("," if i else "") + '{"timestamp":{"sec":')
+            slot("time")
+            lit(',"nsec":')
+            slot("time")
+            lit(f'}},"parent_frame_id":{json.dumps(parent)},"child_frame_id":'
+                f'{json.dumps(child)},"translation":{{')
+            for key, dec in (("x", "trans"), ("y", "trans"), ("z", "trans"), ("}", ""),
+                             ("x", "rot"), ("y", "rot"), ("z", "rot"), ("w", "rot")):
+                if key == "}":
+                    lit('},"rotation":{')
+                    continue
+                lit(("," if key != "x" else "") + f'"{key}":')
+                slot(dec)
+            lit("}}")
+        lit("]}")
+        self.tf = JsonRows(parts)
+        self._scene = json.dumps(self._entities(m, mujoco), separators=(",", ":"))
+
+    # ----------------------------------------------------------------- transforms
+    def frame_poses(self, q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per frame, translation (n, 3) and rotation quaternion (n, 4; w, x, y, z) relative
+        to its parent, for joint angles ``q`` (n, n_joints)."""
+        n = q.shape[0]
+        out = []
+        for _, _, j, pos, quat in self.frames:
+            if j < 0:
+                out.append((np.broadcast_to(pos, (n, 3)), np.broadcast_to(quat, (n, 4))))
+                continue
+            jpos, axis, ref = self._jnt[j]
+            half = 0.5 * (q[:, j] - ref)
+            rq = np.empty((n, 4))
+            rq[:, 0] = np.cos(half)
+            rq[:, 1:] = np.sin(half)[:, None] * axis
+            w, x, y, z = quat
+            rot = rq @ np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]]).T
+            if not jpos.any():
+                out.append((np.broadcast_to(pos, (n, 3)), rot))
+                continue
+            # the body turns about the joint anchor: p = pos + quat (jpos - R jpos)
+            shift = jpos - _quat_rotate(rq, np.broadcast_to(jpos, (n, 3)))
+            out.append((pos + _quat_rotate(np.broadcast_to(quat, (n, 4)), shift), rot))
+        return out
+
+    # ----------------------------------------------------------------- scene
+    def _entities(self, m, mujoco) -> list[dict]:
+        """The model's visible geoms (group < 3) and the hand site, as SceneEntity dicts."""
+        by_frame: dict[str, dict[str, list]] = {}
+
+        def prim(pos, quat, size, rgba, **extra) -> dict:
+            return {"pose": {"position": dict(zip("xyz", map(float, pos), strict=True)),
+                             "orientation": {"x": float(quat[1]), "y": float(quat[2]),
+                                             "z": float(quat[3]), "w": float(quat[0])}},
+                    "size": dict(zip("xyz", map(float, size), strict=True)), **extra,
+                    "color": dict(zip("rgba", map(float, rgba), strict=True))}
+
+        def entity(name: str) -> dict[str, list]:
+            return by_frame.setdefault(name, {k: [] for k in (
+                "metadata", "arrows", "cubes", "spheres", "cylinders", "lines", "triangles",
+                "texts", "models")})
+
+        for g in range(m.ngeom):
+            if m.geom_group[g] >= 3 or m.geom_rgba[g, 3] <= 0:
+                continue
+            ent = entity(self.frame(int(m.geom_bodyid[g])))
+            pos, quat, size, rgba = m.geom_pos[g], m.geom_quat[g], m.geom_size[g], m.geom_rgba[g]
+            t = int(m.geom_type[g])     # a numpy int is not `in` a tuple of mjtGeom members
+            if t == mujoco.mjtGeom.mjGEOM_BOX:
+                ent["cubes"].append(prim(pos, quat, 2 * size, rgba))
+            elif t == mujoco.mjtGeom.mjGEOM_SPHERE:
+                ent["spheres"].append(prim(pos, quat, [2 * size[0]] * 3, rgba))
+            elif t in (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE):
+                r, h = size[0], size[1]
+                ent["cylinders"].append(prim(pos, quat, [2 * r, 2 * r, 2 * h], rgba,
+                                             bottom_scale=1.0, top_scale=1.0))
+                if t == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                    for s in (-1.0, 1.0):
+                        end = pos + _quat_rotate(quat, np.array([0.0, 0.0, s * h]))
+                        ent["spheres"].append(prim(end, quat, [2 * r] * 3, rgba))
+        sid = self.model.hand_site_id
+        entity("hand")["spheres"].append(prim([0, 0, 0], [1, 0, 0, 0],
+                                              [2 * m.site_size[sid, 0]] * 3, m.site_rgba[sid]))
+        return [{"timestamp": "@stamp@", "frame_id": f, "id": f"arm26/{f}",
+                 "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True, **e}
+                for f, e in by_frame.items()]
+
+    def scene(self, t0_ns: int) -> bytes:
+        """foxglove.SceneUpdate replacing the scene at the start of an episode."""
+        sec, nsec = divmod(int(t0_ns), 1_000_000_000)
+        stamp = f'{{"sec":{sec},"nsec":{nsec}}}'
+        return (f'{{"deletions":[{{"timestamp":{stamp},"type":1,"id":""}}],"entities":'
+                f'{self._scene.replace(chr(34) + "@stamp@" + chr(34), stamp)}}}').encode()
+
+    # ----------------------------------------------------------------- per-sample messages
+    @staticmethod
+    def sample_indices(traj: Trajectory) -> np.ndarray:
+        """Indices of the samples shown at :data:`VIEW_RATE` (always including the last)."""
+        n = traj.n
+        step = max(1, int(round(1.0 / (VIEW_RATE * traj.sample_dt)))) if traj.sample_dt else 1
+        idx = np.arange(0, n, step)
+        return np.append(idx, n - 1) if n and idx[-1] != n - 1 else idx
+
+    def state_rows(self, traj: Trajectory, idx: np.ndarray, episode: int) -> np.ndarray:
+        """The numbers of /arm26/state at the samples idx, in layout order."""
+        h = traj.hand_vel[idx]
+        cols = [np.full((idx.size, 1), float(episode)), traj.t[idx, None], traj.q[idx],
+                traj.qd[idx], traj.tau[idx], traj.hand[idx], np.hypot(h[:, :1], h[:, 1:]),
+                np.broadcast_to(traj.u, (idx.size, traj.u.size))]
+        cols += [getattr(traj, k)[idx] for k in ("gamma", "act", "l_ce", "f_mtu")]
+        return np.concatenate(cols, axis=1)
+
+    def messages(self, traj: Trajectory, episode: int, t0_ns: int
+                 ) -> tuple[np.ndarray, list[bytes], np.ndarray, list[bytes]]:
+        """Log times [ns] and JSON texts of one episode's /arm26/state and /tf: ``(times,
+        state, tf_times, tf)``. Samples with a non-finite value (a failed episode's last rows)
+        are left out."""
+        idx = self.sample_indices(traj)
+        times = t0_ns + np.round(traj.t[idx] * 1e9).astype(np.int64)
+        X = self.state_rows(traj, idx, episode)
+        ok = self.state.finite_rows(X)
+        idx, times, X = idx[ok], times[ok], X[ok]
+        rows = np.arange(0, idx.size, TF_EVERY)
+        if idx.size and rows[-1] != idx.size - 1:
+            rows = np.append(rows, idx.size - 1)
+        tf_times = times[rows]
+        sec, nsec = np.divmod(tf_times, 1_000_000_000)
+        cols = []
+        for trans, rot in self.frame_poses(traj.q[idx[rows]]):
+            cols += [sec[:, None], nsec[:, None], trans, rot[:, 1:], rot[:, :1]]
+        T = np.concatenate(cols, axis=1) if rows.size else np.zeros((0, 9 * len(self.frames)))
+        good = self.tf.finite_rows(T)
+        return times, self.state.render(X), tf_times[good], self.tf.render(T[good])

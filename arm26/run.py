@@ -92,6 +92,9 @@ def _parser() -> argparse.ArgumentParser:
     a("--jobs", type=int, default=1, help="runs in parallel for --cost all (processes; "
       "default 1)")
     a("--quiet", action="store_true", help="no progress output")
+    a("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+      help="also stream every episode to a running Foxglove app (WebSocket server on "
+           "localhost, default port 8765; needs pip install 'arm26[live]')")
     a("--no-figures", action="store_true", help=argparse.SUPPRESS)
     return p
 
@@ -131,6 +134,8 @@ def _validate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None
         parser.error(f"--model: file not found: {args.model}")
     if args.resume is not None and not Path(args.resume).is_file():
         parser.error(f"--resume: file not found: {args.resume}")
+    if args.live is not None and args.jobs not in (None, 1):
+        parser.error("--live streams the runs of this process: use --jobs 1")
     out = Path(args.out or "recordings")
     if out.exists() and not out.is_dir():
         parser.error(f"--out: not a folder: {args.out}")
@@ -676,6 +681,14 @@ def main(argv: list[str] | None = None) -> int:
                 warnings.simplefilter("ignore", RuntimeWarning)
                 cfg = read_run(job["resume"]).config
             job["n_init"] = cfg["n_init"]
+    if args.live is not None:
+        from .recording import live
+        try:
+            print(f"live: Foxglove WebSocket on ws://localhost:{live.enable(port=args.live).port}",
+                  file=sys.stderr)
+        except RuntimeError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     display = ProgressDisplay(sys.stderr, enabled=not args.quiet, n_runs=len(jobs))
     for i, job in enumerate(jobs):
         display.runs[i] = (0, job["n_init"] + job["iters"], math.inf, 0)

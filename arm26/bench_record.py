@@ -197,7 +197,7 @@ def block_sizes(trajs, model) -> dict[str, float]:
         out["muscle"] += sizes["exact"] - sizes["viewing"]
         times, state, tf_times, tf = viewer.messages(traj, k, 0)
         for key, rows in (("state", state), ("tf", tf)):
-            out[key] += len(zstandard.compress(b"".join(b"\0" * 31 + r for r in rows)))
+            out[key] += len(zstandard.compress(b"".join(b"\0" * 31 + bytes(r) for r in rows)))
         out["scene"] += len(zstandard.compress(viewer.scene(0)))
         out["index"] += 16 * (times.size + tf_times.size + 1)
     return {key: v / max(len(trajs), 1) for key, v in out.items()}

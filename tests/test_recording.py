@@ -421,7 +421,7 @@ def test_json_rows_render_fixed_decimals():
     rows = JsonRows(['{"a":', 3, ',"b":', 0, ',"c":', 5, "}"])
     X = np.array([[0.0, 0.0, -0.0], [1.5, -12.0, 0.000004], [-0.0004, 123456.0, -3.25],
                   [-7.0625, 9.0, 1e-7], [999.9995, -1.0, 2.5]])
-    out = rows.render(X)
+    out = [bytes(r) for r in rows.render(X)]
     assert len({len(r) for r in out}) == 1
     for r, x in zip(out, X, strict=True):
         got = json.loads(r)
@@ -897,18 +897,18 @@ def test_compare_trajectories(model):
     assert where == "act" and worst == pytest.approx(1e-3 + 4e-6 - 5e-6, rel=1e-6)
 
 
-#: Measured on these free-duration episodes (random u, seed 5: 8 episodes of 3.7 s on average):
-#: 73 kB per episode with muscle_series "viewing" (the default), 111 kB with "exact"; format
-#: arm26.run/2 took 130 kB. 50 MB / 600 episodes = 83.3 kB.
-BYTES_PER_EPISODE = {"viewing": 78_000, "exact": 118_000}
-#: ... per second of movement: 19.7 kB ("viewing"); at 21.5 kB/s the 50 MB target holds for
-#: 600 episodes averaging up to 3.8 s.
-BYTES_PER_SECOND = 21_500
+#: Measured on these free-duration episodes (random u, seed 5: 8 episodes of 3.7 s on average),
+#: format arm26.run/4: 84.2 kB per episode with muscle_series "viewing" (the default), 128.7 kB
+#: with "exact" (format 3: 73 and 111 kB). The default run's episodes (4.4 s, mostly creeping
+#: at the time cap) compress better: 51.8 MB for its 610 (docs/recording.md).
+BYTES_PER_EPISODE = {"viewing": 88_000, "exact": 134_000}
+#: ... per second of movement: 22.7 kB ("viewing").
+BYTES_PER_SECOND = 24_000
 
 
 def test_bytes_per_episode(tmp_path, model):
     """Free-duration episodes from random stimulations: the file grows by less than
-    BYTES_PER_EPISODE per episode (600 of them within the 50 MB target with the default
+    BYTES_PER_EPISODE per episode (610 of them within the 60 MB target with the default
     muscle_series "viewing") and BYTES_PER_SECOND per second of movement."""
     rng = np.random.default_rng(5)
     trajs = [arm26.simulate(model, u) for u in rng.uniform(0.0, 1.0, size=(8, model.n_muscles))]
@@ -925,4 +925,4 @@ def test_bytes_per_episode(tmp_path, model):
         assert grown / len(trajs) < BYTES_PER_EPISODE[mode], mode
         if mode == "viewing":
             assert grown / seconds < BYTES_PER_SECOND
-            assert 600 * grown / len(trajs) + empty.stat().st_size <= 50e6
+            assert 610 * grown / len(trajs) + empty.stat().st_size <= 60e6

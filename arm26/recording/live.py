@@ -40,12 +40,12 @@ class LiveSink:
                     schema=fox.Schema(name=name, encoding=encoding, data=schema_bytes(schema)))
         self.log([("/arm26/run", [0], [run_message])])
 
-    def log(self, messages: Iterable[tuple[str, list[int], list[bytes]]]) -> None:
-        """Send (topic, log times, payloads) groups."""
+    def log(self, messages: Iterable[tuple[str, list[int], list]]) -> None:
+        """Send (topic, log times, payloads: bytes or uint8 rows) groups."""
         for topic, times, payloads in messages:
             channel = self._channels[topic]
             for t, data in zip(times, payloads, strict=True):
-                channel.log(data, log_time=int(t))
+                channel.log(bytes(data), log_time=int(t))
 
     def stop(self) -> None:
         self.server.stop()

@@ -35,11 +35,12 @@ class JsonRows:
         with np.errstate(invalid="ignore", over="ignore"):
             return np.all(np.abs(X * 10.0 ** self.decs) < _LIMIT, axis=1)
 
-    def render(self, X: np.ndarray) -> list[bytes]:
-        """One JSON text per row of X (n, slots); X must pass :meth:`finite_rows`."""
+    def render(self, X: np.ndarray) -> np.ndarray:
+        """The JSON texts of the rows of X (n, slots), as the rows of an (n, length) uint8
+        array (one length for all); X must pass :meth:`finite_rows`."""
         n = X.shape[0]
         if n == 0:
-            return []
+            return np.zeros((0, 0), dtype=np.uint8)
         V = np.rint(X * 10.0 ** self.decs).astype(np.int64)
         top = np.abs(V).max(axis=0)
         digits = np.maximum(np.searchsorted(_POW, top, side="right"), self.decs + 1)
@@ -53,8 +54,7 @@ class JsonRows:
         out = np.empty((n, sum(map(len, template))), dtype=np.uint8)
         out[:] = np.frombuffer(b"".join(template), dtype=np.uint8)
         _fill(out, V, np.array(pos, dtype=np.int64) + width, self.decs)
-        buf, size = out.tobytes(), out.shape[1]
-        return [buf[i * size:(i + 1) * size] for i in range(n)]
+        return out
 
 
 @numba.njit(cache=True)
@@ -257,10 +257,10 @@ class Viewer:
         return np.concatenate(cols, axis=1)
 
     def messages(self, traj: Trajectory, episode: int, t0_ns: int
-                 ) -> tuple[np.ndarray, list[bytes], np.ndarray, list[bytes]]:
-        """Log times [ns] and JSON texts of one episode's /arm26/state and /tf: ``(times,
-        state, tf_times, tf)``. Samples with a non-finite value (a failed episode's last rows)
-        are left out."""
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Log times [ns] and JSON texts (rows of uint8 arrays, :meth:`JsonRows.render`) of
+        one episode's /arm26/state and /tf: ``(times, state, tf_times, tf)``. Samples with
+        a non-finite value (a failed episode's last rows) are left out."""
         idx = self.sample_indices(traj)
         times = t0_ns + np.round(traj.t[idx] * 1e9).astype(np.int64)
         X = self.state_rows(traj, idx, episode)

@@ -67,30 +67,36 @@ class _Writer(Writer):
     and ``_Writer__statistics`` of mcap 1.6 (pinned in pyproject.toml; the tests read the
     files back with ``mcap.reader`` and compare)."""
 
-    def add_messages(self, channel_id: int, times: Sequence[int], payloads: Sequence[bytes],
-                     sequence: int = 0) -> None:
+    def add_messages(self, channel_id: int, times: Sequence[int], payloads, sequence: int = 0
+                     ) -> None:
+        """``payloads``: a list of bytes, or the rows of an (n, L) uint8 array."""
         if not len(payloads):
             return
         builder = self._Writer__chunk_builder
         stats = self._Writer__statistics
         times = [int(t) for t in times]
-        size = len(payloads[0])
-        if all(len(p) == size for p in payloads):     # the viewing rows: all one length
-            rec = np.zeros(len(times), dtype=_RECORD + [("data", "u1", (size,))])
-            rec["op"], rec["length"], rec["channel"], rec["sequence"] = 5, 22 + size, \
-                channel_id, sequence
-            rec["log"] = rec["publish"] = times
-            rec["data"] = np.frombuffer(b"".join(payloads), np.uint8).reshape(-1, size)
-            offsets = builder.count + rec.itemsize * np.arange(len(times))
-            builder.record_writer.write(rec.tobytes())
+        if not isinstance(payloads, np.ndarray) and len({len(p) for p in payloads}) == 1:
+            payloads = np.frombuffer(b"".join(payloads), np.uint8).reshape(len(times), -1)
+        if isinstance(payloads, np.ndarray):          # the viewing rows: all one length
+            n, size = payloads.shape
+            head = np.zeros(n, dtype=_RECORD)
+            head["op"], head["length"], head["channel"] = 5, 22 + size, channel_id
+            head["sequence"] = sequence
+            head["log"] = head["publish"] = times
+            records = np.empty((n, 31 + size), dtype=np.uint8)
+            records[:, :31] = head.view(np.uint8).reshape(n, 31)
+            records[:, 31:] = payloads
+            offsets = (builder.count + (31 + size) * np.arange(n)).tolist()
+            builder.record_writer.write(records)
         else:
-            offsets, parts = [], []
+            offsets, parts, pos = [], [], builder.count
             for t, data in zip(times, payloads, strict=True):
-                offsets.append(builder.count + sum(map(len, parts)))
+                offsets.append(pos)
+                pos += 31 + len(data)
                 parts += [_MESSAGE_HEAD.pack(5, 22 + len(data), channel_id, sequence, t, t),
                           data]
             builder.record_writer.write(b"".join(parts))
-        index = list(zip(times, np.asarray(offsets).tolist(), strict=True))
+        index = list(zip(times, offsets, strict=True))
         lo, hi = min(times), max(times)
         if builder.num_messages == 0:
             builder.message_start_time = lo

@@ -21,12 +21,13 @@ from collections.abc import Mapping
 from dataclasses import fields
 
 import numpy as np
-from pcodec import ChunkConfig
+from pcodec import ChunkConfig, DeltaSpec
 from pcodec import standalone as pco
 
 from ..trajectory import TIME_SERIES, Trajectory
 from . import predict
 from .common import (
+    FULL_RATE_FIELDS,
     MUSCLE_FIELDS,
     MUSCLE_SERIES,
     VIEW_PRECISION,
@@ -37,9 +38,14 @@ from .common import (
 
 MAGIC = b"ARM26TRJ"
 VERSION = 4
-#: pcodec's compression level: 4 is within 3 % of level 8's size at a fifth of its time.
+#: pcodec's settings, measured on the default run's episodes (docs/recording.md): level 4 is
+#: within 3 % of level 8's size at a fifth of its time; the 500 Hz float series with
+#: 4th-order differences (pcodec's automatic choice costs 25 % more time for 1.5 % fewer
+#: bytes), the residuals of the predictions without, the 100 Hz muscle series automatic.
 PCODEC_LEVEL = 4
-_CONFIG = ChunkConfig(compression_level=PCODEC_LEVEL)
+_FLOATS = ChunkConfig(compression_level=PCODEC_LEVEL, delta_spec=DeltaSpec.try_consecutive(4))
+_RESIDUALS = ChunkConfig(compression_level=PCODEC_LEVEL, delta_spec=DeltaSpec.no_op())
+_AUTO = ChunkConfig(compression_level=PCODEC_LEVEL)
 _SIGN_OFF = np.int64(0x7FFFFFFFFFFFFFFF)
 #: meta keys a decoded trajectory gains (they describe the storage, not the simulation).
 STORAGE_META = ("muscle_every", "muscle_series", "muscle_precision")
@@ -112,7 +118,9 @@ def encode_trajectory(traj: Trajectory, index: int = 0, consts: dict | None = No
                 col["predictor"] = name
                 a = _ordered(a) - _ordered(pred[name])
             series = a.reshape(a.shape[0], int(np.prod(a.shape[1:]))).T
-            parts = [pco.simple_compress(np.ascontiguousarray(s), _CONFIG) for s in series]
+            config = (_RESIDUALS if "predictor" in col else _FLOATS
+                      if name in FULL_RATE_FIELDS else _AUTO)
+            parts = [pco.simple_compress(np.ascontiguousarray(s), config) for s in series]
             col.update(codec="pcodec", sizes=[len(p) for p in parts])
         else:
             parts = [a.tobytes()]

@@ -144,13 +144,17 @@ def _fits(v: Any, schema: dict) -> bool:
     return isinstance(v, {"string": str, "boolean": bool}.get(t, object)) and v is not None
 
 
-def _split(obj: dict, path: str, out: list[str], props: dict) -> dict:
+def _split(obj: Mapping, path: str, out: list[str], props: dict) -> dict:
     clean = {}
     for k, v in obj.items():
+        k = str(k)
         field = props.get(k)
-        if isinstance(v, dict) and (field or {}).get("type", "object") == "object":
+        if isinstance(v, Mapping) and (field or {}).get("type", "object") == "object":
             clean[k] = _split(v, _pointer(path, k), out, (field or {}).get("properties", {}))
-        elif _fits(v, field) if field else _viewer_safe(v):
+            continue
+        if not isinstance(v, str | float | bool | int | type(None)):
+            v = _plain(v, strings=False)
+        if _fits(v, field) if field else _viewer_safe(v):
             clean[k] = v
         else:
             out.append(f"{_pointer(path, k)} {json.dumps(v, separators=(',', ':'))}")
@@ -164,7 +168,7 @@ def message_json(obj: Mapping, schema: dict | None = None) -> bytes:
     left out of its object and listed in ``"literals"`` as ``"<JSON pointer> <Python JSON
     text>"``; :func:`message_value` restores them."""
     extra: list[str] = []
-    clean = _split(_plain(obj, strings=False), "", extra, (schema or {}).get("properties", {}))
+    clean = _split(obj, "", extra, (schema or {}).get("properties", {}))
     if extra:
         clean["literals"] = extra
     return json.dumps(clean, separators=(",", ":"), allow_nan=False).encode()

@@ -45,13 +45,13 @@ class JsonRows:
         top = np.abs(V).max(axis=0)
         digits = np.maximum(np.searchsorted(_POW, top, side="right"), self.decs + 1)
         width = digits + (self.decs > 0) + (V < 0).any(axis=0)   # digits, '.', '-'
-        template, pos = [], []
-        for text, w in zip(self.lits, width, strict=False):
-            template.append(text)
-            pos.append(sum(map(len, template)))
-            template.append(b" " * int(w))
+        template, pos, length = [], [], 0
+        for text, w in zip(self.lits, width.tolist(), strict=False):
+            template += [text, b" " * w]
+            pos.append(length + len(text))
+            length += len(text) + w
         template.append(self.lits[-1])
-        out = np.empty((n, sum(map(len, template))), dtype=np.uint8)
+        out = np.empty((n, length + len(self.lits[-1])), dtype=np.uint8)
         out[:] = np.frombuffer(b"".join(template), dtype=np.uint8)
         _fill(out, V, np.array(pos, dtype=np.int64) + width, self.decs)
         return out

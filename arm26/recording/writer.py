@@ -54,7 +54,6 @@ from .viewing import Viewer
 SYNC_INTERVAL = 1.0
 _fdatasync = getattr(os, "fdatasync", os.fsync)
 _monotonic = time.monotonic
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")      # opcode, length, channel, sequence, log, publish
 _RECORD = [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
            ("log", "<u8"), ("publish", "<u8")]
 
@@ -75,27 +74,22 @@ class _Writer(Writer):
         builder = self._Writer__chunk_builder
         stats = self._Writer__statistics
         times = [int(t) for t in times]
-        if not isinstance(payloads, np.ndarray) and len({len(p) for p in payloads}) == 1:
+        if not isinstance(payloads, np.ndarray):
+            if len({len(p) for p in payloads}) > 1:          # not from this package's writer
+                for t, data in zip(times, payloads, strict=True):
+                    self.add_message(channel_id, t, data, t, sequence)
+                return
             payloads = np.frombuffer(b"".join(payloads), np.uint8).reshape(len(times), -1)
-        if isinstance(payloads, np.ndarray):          # the viewing rows: all one length
-            n, size = payloads.shape
-            head = np.zeros(n, dtype=_RECORD)
-            head["op"], head["length"], head["channel"] = 5, 22 + size, channel_id
-            head["sequence"] = sequence
-            head["log"] = head["publish"] = times
-            records = np.empty((n, 31 + size), dtype=np.uint8)
-            records[:, :31] = head.view(np.uint8).reshape(n, 31)
-            records[:, 31:] = payloads
-            offsets = (builder.count + (31 + size) * np.arange(n)).tolist()
-            builder.record_writer.write(records)
-        else:
-            offsets, parts, pos = [], [], builder.count
-            for t, data in zip(times, payloads, strict=True):
-                offsets.append(pos)
-                pos += 31 + len(data)
-                parts += [_MESSAGE_HEAD.pack(5, 22 + len(data), channel_id, sequence, t, t),
-                          data]
-            builder.record_writer.write(b"".join(parts))
+        n, size = payloads.shape
+        head = np.zeros(n, dtype=_RECORD)
+        head["op"], head["length"], head["channel"] = 5, 22 + size, channel_id
+        head["sequence"] = sequence
+        head["log"] = head["publish"] = times
+        records = np.empty((n, 31 + size), dtype=np.uint8)
+        records[:, :31] = head.view(np.uint8).reshape(n, 31)
+        records[:, 31:] = payloads
+        offsets = (builder.count + (31 + size) * np.arange(n)).tolist()
+        builder.record_writer.write(records)
         index = list(zip(times, offsets, strict=True))
         lo, hi = min(times), max(times)
         if builder.num_messages == 0:

@@ -418,7 +418,7 @@ def test_json_rows_render_fixed_decimals():
     """JsonRows writes each slot with its decimals, right-aligned to one width per call (the
     leading spaces are JSON whitespace): the numbers of Python's formatting, the same text for
     -0.0 and 0, a minus sign only when the rounded value is negative."""
-    rows = JsonRows(['{"a":', 3, ',"b":', 0, ',"c":', 5, "}"])
+    rows = JsonRows({"a": 3, "b": 0, "c": 5})
     X = np.array([[0.0, 0.0, -0.0], [1.5, -12.0, 0.000004], [-0.0004, 123456.0, -3.25],
                   [-7.0625, 9.0, 1e-7], [999.9995, -1.0, 2.5]])
     out = [bytes(r) for r in rows.render(X)]

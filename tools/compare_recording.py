@@ -55,7 +55,7 @@ def _compare(name, model, config, trajs, summaries, n_run, repeat, tmp) -> dict:
     res: dict[str, list] = {"v3": [], "v4": []}
     empty = {}
     for key, mod in (("v3", v3), ("v4", v4)):
-        with mod.RunWriter(tmp / f"empty-{key}.mcap", config, model):
+        with mod.RunWriter(tmp / f"empty-{key}.mcap", config, model, overwrite=True):
             pass
         empty[key] = (tmp / f"empty-{key}.mcap").stat().st_size
     for r in range(repeat):

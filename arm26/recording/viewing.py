@@ -24,10 +24,28 @@ _LIMIT = 1e15
 
 
 class JsonRows:
-    """A JSON text with numeric slots: ``parts`` alternates literal text and the decimals of a
-    slot (``str``, ``int``, ``str``, ..., ``str``); :meth:`render` fills the slots of many rows."""
+    """A JSON text with numeric slots, ``spec`` a JSON value whose integers are slots (their
+    decimals) and whose other values are literal; :meth:`render` fills the slots of many
+    rows, in the order they appear in ``spec``."""
 
-    def __init__(self, parts: list):
+    def __init__(self, spec):
+        parts: list = [""]
+
+        def walk(v) -> None:
+            if isinstance(v, dict | list):
+                items = v.items() if isinstance(v, dict) else ((None, x) for x in v)
+                parts[-1] += "{" if isinstance(v, dict) else "["
+                for i, (key, x) in enumerate(items):
+                    parts[-1] += ("," if i else "") + ("" if key is None else
+                                                       json.dumps(key) + ":")
+                    walk(x)
+                parts[-1] += "}" if isinstance(v, dict) else "]"
+            elif isinstance(v, int) and not isinstance(v, bool):
+                parts.extend([v, ""])
+            else:
+                parts[-1] += json.dumps(v)
+
+        walk(spec)
         self.lits = [p.encode() for p in parts[0::2]]
         self.decs = np.array(parts[1::2], dtype=np.int64)
 
@@ -92,36 +110,16 @@ class Viewer:
 
         m = model.mj_model
         self.model = model
-        parts: list = [""]
+        D = DECIMALS
 
-        def lit(text: str) -> None:
-            parts[-1] += text
+        def by_name(names, key: str) -> dict:
+            return dict.fromkeys(names, D[key])
 
-        def slot(key: str) -> None:
-            parts.extend([DECIMALS[key], ""])
-
-        def obj(key: str, names, dec: str) -> None:
-            lit(f',"{key}":{{')
-            for i, name in enumerate(names):
-                lit(("," if i else "") + f"{json.dumps(name)}:")
-                slot(dec)
-            lit("}")
-
-        lit('{"episode":')
-        slot("episode")
-        lit(',"t":')
-        slot("t")
-        for key in ("q", "qd", "tau"):
-            obj(key, model.joint_names, key)
-        lit(',"hand":{')
-        for key, dec in (("x", "pos"), ("z", "pos"), ("speed", "speed")):
-            lit(("," if key != "x" else "") + f'"{key}":')
-            slot(dec)
-        lit("}")
-        for key in ("u", "gamma", "act", "l_ce", "f_mtu"):
-            obj(key, model.muscle_names, key)
-        lit("}")
-        self.state = JsonRows(parts)
+        self.state = JsonRows({
+            "episode": D["episode"], "t": D["t"],
+            **{k: by_name(model.joint_names, k) for k in ("q", "qd", "tau")},
+            "hand": {"x": D["pos"], "z": D["pos"], "speed": D["speed"]},
+            **{k: by_name(model.muscle_names, k) for k in ("u", "gamma", "act", "l_ce", "f_mtu")}})
 
         def frame(b: int) -> str:          # a body's frame: its joint's name, or the body's
             if b == 0:
@@ -144,24 +142,10 @@ class Viewer:
                             m.site_quat[sid].copy()))
         self._jnt = [(m.jnt_pos[j].copy(), m.jnt_axis[j].copy(),
                       float(m.qpos0[m.jnt_qposadr[j]])) for j in range(m.njnt)]
-        parts[:] = ['{"transforms":[']
-        for i, (parent, child, *_) in enumerate(self.frames):
-            lit(("," if i else "") + '{"timestamp":{"sec":')
-            slot("time")
-            lit(',"nsec":')
-            slot("time")
-            lit(f'}},"parent_frame_id":{json.dumps(parent)},"child_frame_id":'
-                f'{json.dumps(child)},"translation":{{')
-            for key, dec in (("x", "trans"), ("y", "trans"), ("z", "trans"), ("}", ""),
-                             ("x", "rot"), ("y", "rot"), ("z", "rot"), ("w", "rot")):
-                if key == "}":
-                    lit('},"rotation":{')
-                    continue
-                lit(("," if key != "x" else "") + f'"{key}":')
-                slot(dec)
-            lit("}}")
-        lit("]}")
-        self.tf = JsonRows(parts)
+        self.tf = JsonRows({"transforms": [
+            {"timestamp": {"sec": D["time"], "nsec": D["time"]}, "parent_frame_id": parent,
+             "child_frame_id": child, "translation": dict.fromkeys("xyz", D["trans"]),
+             "rotation": dict.fromkeys("xyzw", D["rot"])} for parent, child, *_ in self.frames]})
         self._scene = json.dumps(self._entities(m, mujoco), separators=(",", ":"))
 
     # ----------------------------------------------------------------- transforms

@@ -584,6 +584,13 @@ def test_not_mcap_and_corrupted_files(tmp_path, run_file, model):
     bad = _flip(path, tmp_path / "bad_model.mcap", xml_at + 100)
     with pytest.raises(RecordingError, match=r"bad_model\.mcap.*(SHA-256|corrupted)"):
         read_run(bad)
+    # the configuration (metadata, which has no CRC) is checked against /arm26/run
+    data = path.read_bytes()
+    at = data.find(b'"seed":7')
+    bad = tmp_path / "bad_config.mcap"
+    bad.write_bytes(data[:at] + b'"seed":8' + data[at + 8:])
+    with pytest.raises(RecordingError, match=r"bad_config\.mcap: corrupted: the arm26\.config"):
+        read_run(bad)
     # damage episode 2's summary chunk: read_run itself fails, naming the episode
     start, length = _span(path, run._refs[2].summary_chunk.offset)
     bad = _flip(path, tmp_path / "bad_summary.mcap", start + length - 3)

@@ -253,9 +253,11 @@ class Run:
         with open(self.path, "rb") as f:
             for chunk in self._index.chunks:
                 topics = {self._topic(c) for c in chunk.channels}
+                if topics == {TOPIC_RUN}:
+                    self._check_config(f, chunk)
+                    continue
                 if TOPIC_EPISODE not in topics:
-                    if topics != {TOPIC_RUN}:
-                        pending.append(chunk)
+                    pending.append(chunk)
                     continue
                 k = len(self.episodes)
                 try:
@@ -270,6 +272,16 @@ class Run:
                 self._refs.append(_Episode(chunk, log_time, pending))
                 pending = []
         self._tail = len(pending)
+
+    def _check_config(self, f, chunk: _Chunk) -> None:
+        """The metadata (no CRC in MCAP) against /arm26/run (in a chunk with its CRC)."""
+        try:
+            run = message_value(_chunk_messages(f, chunk)[0][2])
+        except _ERRORS as exc:
+            raise RecordingError(f"{self.path}: damaged /arm26/run message ({exc})") from None
+        if run.get("config_json") != self.metadata["arm26.config"]["config"]:
+            raise RecordingError(f"{self.path}: corrupted: the arm26.config metadata differs "
+                                 "from the configuration in /arm26/run")
 
     def __len__(self) -> int:
         return len(self.episodes)

@@ -184,7 +184,7 @@ class RunWriter:
         self._tmp = self.path.with_name(self.path.name + ".tmp")
         self._file = open(self._tmp, "wb")  # noqa: SIM115 (kept open for the run)
         w = self._mcap = _Writer(self._file, chunk_size=1 << 62,
-                                 compression=CompressionType.ZSTD)
+                                 compression=CompressionType.ZSTD, enable_data_crcs=True)
         w.start(profile="", library=f"arm26/{__version__} mcap-python")
         model = self.model
         w.add_metadata("arm26.config", {

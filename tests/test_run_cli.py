@@ -216,6 +216,7 @@ def test_interrupt_then_resume_equals_uninterrupted(tmp_path, reference_run, sig
     (["--model", "missing.xml"], "file not found"),
     (["--resume", "missing.mcap"], "file not found"),
     (["--unknown"], "unrecognized arguments"),
+    (["--live", "--jobs", "2"], "--live streams the runs of this process"),
 ])
 def test_bad_arguments_exit_2(argv, message, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

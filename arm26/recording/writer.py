@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import struct
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -73,10 +72,10 @@ class _Writer(Writer):
             return
         builder = self._Writer__chunk_builder
         stats = self._Writer__statistics
-        times = [int(t) for t in times]
+        times = np.asarray(times, dtype=np.int64)
         if not isinstance(payloads, np.ndarray):
             if len({len(p) for p in payloads}) > 1:          # not from this package's writer
-                for t, data in zip(times, payloads, strict=True):
+                for t, data in zip(times.tolist(), payloads, strict=True):
                     self.add_message(channel_id, t, data, t, sequence)
                 return
             payloads = np.frombuffer(b"".join(payloads), np.uint8).reshape(len(times), -1)
@@ -88,34 +87,34 @@ class _Writer(Writer):
         records = np.empty((n, 31 + size), dtype=np.uint8)
         records[:, :31] = head.view(np.uint8).reshape(n, 31)
         records[:, 31:] = payloads
-        offsets = (builder.count + (31 + size) * np.arange(n)).tolist()
+        offsets = builder.count + (31 + size) * np.arange(n, dtype=np.int64)
         builder.record_writer.write(records)
-        index = list(zip(times, offsets, strict=True))
-        lo, hi = min(times), max(times)
+        lo, hi = int(times.min()), int(times.max())
         if builder.num_messages == 0:
             builder.message_start_time = lo
         builder.message_start_time = min(builder.message_start_time, lo)
         builder.message_end_time = max(builder.message_end_time, hi)
-        builder.num_messages += len(times)
+        builder.num_messages += n
         builder.message_indices.setdefault(channel_id, _MessageIndex(channel_id, [])
-                                           ).records.extend(index)
+                                           ).records.append(np.stack([times, offsets], axis=1))
         if stats.message_count == 0:
             stats.message_start_time = lo
         stats.message_start_time = min(stats.message_start_time, lo)
         stats.message_end_time = max(stats.message_end_time, hi)
-        stats.channel_message_counts[channel_id] += len(times)
-        stats.message_count += len(times)
+        stats.channel_message_counts[channel_id] += n
+        stats.message_count += n
 
 
 class _MessageIndex(MessageIndex):
-    """A MessageIndex written in one piece (``MessageIndex.write`` packs entry by entry)."""
+    """A MessageIndex whose records are (k, 2) arrays of (log time, offset), written in one
+    piece (``MessageIndex.write`` packs entry by entry)."""
 
     def write(self, stream) -> None:
+        entries = np.concatenate([np.reshape(r, (-1, 2)) for r in self.records]).astype("<u8")
         stream.start_record(Opcode.MESSAGE_INDEX)
         stream.write2(self.channel_id)
-        stream.write4(16 * len(self.records))
-        stream.write(struct.pack(f"<{2 * len(self.records)}Q",
-                                 *[x for entry in self.records for x in entry]))
+        stream.write4(entries.nbytes)
+        stream.write(entries.tobytes())
         stream.finish_record()
 
 
@@ -184,7 +183,7 @@ class RunWriter:
         self._tmp = self.path.with_name(self.path.name + ".tmp")
         self._file = open(self._tmp, "wb")  # noqa: SIM115 (kept open for the run)
         w = self._mcap = _Writer(self._file, chunk_size=1 << 62,
-                                 compression=CompressionType.ZSTD, enable_data_crcs=True)
+                                 compression=CompressionType.ZSTD)
         w.start(profile="", library=f"arm26/{__version__} mcap-python")
         model = self.model
         w.add_metadata("arm26.config", {

@@ -106,7 +106,7 @@ def encode_trajectory(traj: Trajectory, index: int = 0, consts: dict | None = No
         elif not ((f.name == "t" and implicit)
                   or (f.name in MUSCLE_FIELDS and muscle_series == "viewing")):
             a = v[::every] if f.name in MUSCLE_FIELDS and step > 0 else v
-            arrays[f.name] = np.ascontiguousarray(a.astype(a.dtype.newbyteorder("<")))
+            arrays[f.name] = np.ascontiguousarray(a.astype(a.dtype.newbyteorder("<"), copy=False))
     pred = predict.predict(consts, arrays["q"], arrays["qd"], arrays["qdd"]) if (
         consts and _arm(arrays, n)) else {}
     columns, blobs, crc = [], [], 0

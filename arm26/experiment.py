@@ -63,6 +63,7 @@ import numpy as np
 from . import costs as _costs
 from .model import ArmModel
 from .recording import RecordingError, RunWriter, _dumps, read_run
+from .rest import rest_postures
 from .tasks import PointToManifold, Task, task_from_dict
 from .trajectory import Trajectory
 
@@ -72,6 +73,14 @@ __all__ = ["run_experiment", "resume_experiment", "RunResult", "Progress",
 
 #: Optimiser names accepted by :func:`run_experiment`.
 OPTIMIZERS = ("bo", "random")
+#: How the task enters a run: "task" (default): the rest posture must fulfil the task within
+#: ``tol`` (a known constraint of the optimiser), the objective is J_opt; "penalty": the
+#: paper's eq. 7 literally, J_total = task.constraint + weight * J_opt.
+CONSTRAINT_MODES = ("task", "penalty")
+#: Default task tolerance of the "task" mode [m].
+DEFAULT_TOL = 0.005
+#: Default size of the pool of feasible points BO draws its initial design and restarts from.
+DEFAULT_POOL = 64
 #: Relative margin of the failed-episode penalty above the worst valid J_total.
 PENALTY_MARGIN = 0.1
 #: Penalty told for a failed episode before any valid one exists [same units as J_total].
@@ -138,6 +147,9 @@ class RunResult:
         U, J: every episode's stimulation (n, n_muscles) and told J_total (n,), in order.
         status: every episode's trajectory status.
         penalised: which episodes were told the failure penalty.
+        missed: task mode: which episodes did not come to rest where their rest posture was
+            checked (more than tol from it at the end: another basin or a capped creep);
+            they are penalised too.
         best_so_far: running minimum of J (n,).
         best_index, best_u, best_J: the best episode.
         best_terms: its cost terms (:func:`arm26.costs.terms`).
@@ -164,6 +176,7 @@ class RunResult:
     J: np.ndarray
     status: list[str]
     penalised: np.ndarray
+    missed: np.ndarray
     best_so_far: np.ndarray
     best_index: int
     best_u: np.ndarray
@@ -216,6 +229,7 @@ class RunResult:
             "best_so_far": [float(x) for x in self.best_so_far],
             "status_counts": statuses,
             "n_penalised": int(np.sum(self.penalised)),
+            "n_missed": int(np.sum(self.missed)),
             "timings": self.timings,
             "warnings": self.warnings,
         }
@@ -277,9 +291,31 @@ def _check_duration(duration: Any) -> float | None:
     return d
 
 
+#: How a task-mode run tells J_opt to the GP: "log" (default) or "none" (J_opt itself).
+TRANSFORMS = ("log", "none")
+
+
+def _constraint_config(constraint: str, tol: float, pool: int, transform: str = "log") -> dict:
+    if constraint not in CONSTRAINT_MODES:
+        raise ValueError(f"constraint must be one of {', '.join(CONSTRAINT_MODES)}, got "
+                         f"{constraint!r}")
+    if constraint == "penalty":
+        return {"mode": "penalty", "objective": "J_total = task.constraint + weight * J_opt"}
+    tol = float(tol)
+    if not (math.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a positive distance [m], got {tol!r}")
+    if transform not in TRANSFORMS:
+        raise ValueError(f"transform must be one of {', '.join(TRANSFORMS)}, got {transform!r}")
+    return {"mode": "task", "tol": tol, "pool": _check_int("pool", pool, 1),
+            "objective": "J_opt of stimulations whose rest posture fulfils the task within tol",
+            "told": "log(J_opt)" if transform == "log" else "J_opt",
+            "missed": "rest_gap > tol: penalty"}
+
+
 def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: int,
                  n_init: int, beta: float, restarts: int, seed: int, duration: float | None,
-                 batch_size: int, chunk: int, sim: dict, cost_options: dict) -> dict:
+                 batch_size: int, chunk: int, sim: dict, cost_options: dict,
+                 constraint: dict) -> dict:
     settings: dict[str, Any] = {"seed": seed}
     if optimizer == "bo":
         settings.update(beta=beta, n_init=n_init, restarts=restarts, batch_size=batch_size)
@@ -291,20 +327,39 @@ def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: 
         "budget": n_init + iters, "task": task.to_dict(), "duration": duration, "sim": sim,
         "model_path": None if model.path is None else str(model.path),
         "model_sha256": model.sha256,
-        "j_total": "task.constraint + 0.01 * J_opt",
+        "j_total": ("task.constraint + 0.01 * J_opt" if constraint["mode"] == "penalty"
+                    else "J_opt (the task is a constraint on the rest posture)"),
         "penalty": {"margin": PENALTY_MARGIN, "no_finite": PENALTY_NO_FINITE},
+        "constraint": constraint,
     }
 
 
-def _make_optimizer(config: dict, n_muscles: int):
+def _task_constraint(config: dict, model: ArmModel, task: Task):
+    """The feasible set of a task-mode run as the optimisers take it (None in penalty mode)."""
+    c = config.get("constraint") or {"mode": "penalty"}
+    if c["mode"] != "task":
+        return None
+    from .feasible import TaskConstraint, feasible_set
+
+    return TaskConstraint(feasible_set(model, task, c["tol"]), seed=config["seed"],
+                          pool_size=c["pool"], fresh=config["optimizer"] != "bo")
+
+
+def _make_optimizer(config: dict, n_muscles: int, tc=None):
     import optim
 
     s = config["optimizer_settings"]
     bounds = [[0.0, 1.0]] * n_muscles
+    cons = None
+    if tc is not None:
+        tol = config["constraint"]["tol"]
+        cons = optim.Constraints(tc.fun, tc.sample,
+                                 name=f"rest posture within {1e3 * tol:g} mm of the target")
     if config["optimizer"] == "bo":
         return optim.BayesianOptimizer(bounds, seed=s["seed"], beta=s["beta"],
-                                       n_init=s["n_init"], restarts=s["restarts"])
-    return optim.RandomSearch(bounds, seed=s["seed"])
+                                       n_init=s["n_init"], restarts=s["restarts"],
+                                       constraints=cons)
+    return optim.RandomSearch(bounds, seed=s["seed"], constraints=cons)
 
 
 # ============================================================================ the loop parts
@@ -324,26 +379,79 @@ class _Penalty:
         self.lo, self.hi = min(self.lo, J), max(self.hi, J)
 
 
-def _evaluate(key: str, traj: Trajectory, task: Task, options: dict,
-              penalty: _Penalty) -> dict:
-    """Summary fields of one episode: J_total (told), costs, J_opt, penalised (+ J_raw)."""
-    out: dict[str, Any] = {}
+def _rest_fields(traj: Trajectory, rest, task: Task) -> dict:
+    """Where the episode's stimulation leaves the arm (arm26.rest) against where the episode
+    ended: the rest hand, its distance from the last sample (a capped creep or another basin
+    shows here) and the episode's own miss of the task."""
+    out: dict[str, Any] = {
+        "rest_x": float(rest.hand[0]), "rest_z": float(rest.hand[1]),
+        "rest_q": [float(v) for v in rest.q], "rest_ok": bool(rest.ok),
+        "rest_limit": [int(v) for v in rest.limit]}
+    if traj.n:
+        end = np.asarray(traj.hand[-1], dtype=float)
+        out["rest_gap"] = float(np.linalg.norm(end - rest.hand))
+        if isinstance(task, PointToManifold):
+            out["miss"] = float(end[0] - task.bar_x)
+        else:
+            out["miss"] = float(np.linalg.norm(end - np.asarray(task.target)))
+    return out
+
+
+def _rest_miss(rest, task: Task) -> float:
+    if isinstance(task, PointToManifold):
+        return float(rest.hand[0] - task.bar_x)
+    return float(np.linalg.norm(rest.hand - np.asarray(task.target)))
+
+
+def _evaluate(key: str, traj: Trajectory, task: Task, config: dict, st: _State,
+              rest) -> dict:
+    """Summary fields of one episode: J_total (the run's objective), y (told to the optimiser),
+    costs, J_opt, the rest posture and the episode's own miss, penalised (+ J_raw)."""
+    out: dict[str, Any] = _rest_fields(traj, rest, task)
     terms: dict[str, float] | None = None
     raw = math.nan
+    mode = (config.get("constraint") or {"mode": "penalty"})["mode"]
     if not traj.status.startswith("failed"):
         try:
-            terms = _costs.terms(key, traj, task, **options)
-            raw = float(terms["J_total"])
+            terms = _costs.terms(key, traj, task, **config["cost_options"])
         except (ArithmeticError, ValueError, TypeError, KeyError, IndexError) as exc:
             out["cost_error"] = f"{type(exc).__name__}: {exc}"
     if terms is not None:
         out["costs"] = terms
         out["J_opt"] = float(terms["J_opt"])
-    if math.isfinite(raw):
-        penalty.add(raw)
-        out.update(J_total=raw, penalised=False)
+        raw = float(terms["J_total"] if mode == "penalty" else terms["J_opt"])
+        if mode == "task":
+            out["J_eq7"] = float(terms["J_total"])
+    if mode == "task":
+        tol = config["constraint"]["tol"]
+        out["rest_miss"] = _rest_miss(rest, task)
+        out["feasible"] = bool(rest.ok and abs(out["rest_miss"]) <= tol)
+        # the constraint was checked on the rest posture: an episode that did not arrive there
+        # (another basin, or still creeping more than tol away at the time cap) missed anyway
+        missed = (config["duration"] is None
+                  and not (out.get("rest_gap", math.inf) <= tol and out["feasible"]))
+        out["missed"] = bool(missed)
+        if missed or not (math.isfinite(raw) and raw >= 0):
+            raw_y = math.nan
+        elif config["constraint"].get("told") == "J_opt":
+            raw_y = raw
+        else:  # J_opt spans decades over the feasible set: the GP models its logarithm
+            raw_y = math.log(max(raw, 1e-300))
     else:
-        out.update(J_total=penalty.value(), penalised=True, J_raw=raw)
+        missed = False
+        raw_y = raw
+    if math.isfinite(raw) and math.isfinite(raw_y):
+        st.penalty.add(raw)
+        out.update(J_total=raw, y=raw_y, penalised=False)
+    elif mode == "task":
+        # told +inf: the optimiser's own rule replaces it by a bit worse than the worst value
+        # it holds at every fit (optim.bo.penalised_values), so an early miss is never told a
+        # value that looks good; the summary keeps no "y" for it
+        out.update(J_total=st.penalty.value(), penalised=True, J_raw=raw)
+        out["_told"] = math.inf
+    else:
+        out.update(J_total=st.penalty.value(), y=st.penalty.value(), penalised=True,
+                   J_raw=raw)
     return out
 
 
@@ -429,6 +537,7 @@ class _State:
     penalty: _Penalty
     n_done: int
     group: int
+    tc: Any = None  # the task constraint of a task-mode run (arm26.feasible.TaskConstraint)
     pending: np.ndarray | None = None   # points of a cut-short ask still to simulate
     pending_group: int = -1
     pending_pos: int = 0
@@ -473,6 +582,8 @@ def _next_ask(config: dict, st: _State, remaining: int) -> tuple:
         q = s["chunk"]
     q = max(1, min(q, remaining))
     t0 = time.perf_counter()
+    if st.tc is not None:
+        st.tc.begin_ask()
     pts = st.opt.ask()[None, :] if q == 1 else st.opt.ask_batch(q)
     t_ask = time.perf_counter() - t0
     info: dict[str, Any] = {"state": _ask_state(st.opt)}
@@ -483,12 +594,14 @@ def _next_ask(config: dict, st: _State, remaining: int) -> tuple:
 
 
 def _episode(key: str, traj: Trajectory, task: Task, config: dict, st: _State, x: np.ndarray,
-             clock: _Clock) -> dict:
+             rest, clock: _Clock) -> dict:
     """Cost of one episode, told to the optimiser; returns the summary fields."""
     t0 = time.perf_counter()
-    fields = _evaluate(key, traj, task, config["cost_options"], st.penalty)
+    fields = _evaluate(key, traj, task, config, st, rest)
+    if st.tc is not None:
+        st.tc.add_anchors(x, rest)
     t1 = time.perf_counter()
-    st.opt.tell(x, fields["J_total"])
+    st.opt.tell(x, fields.pop("_told", fields.get("y")))
     clock.cost += t1 - t0
     clock.optimizer += time.perf_counter() - t1
     return fields
@@ -506,8 +619,10 @@ def _run_loop(model: ArmModel, task: Task, config: dict, writer: RunWriter, st: 
         trajs = _simulate(model, pts, config["duration"], config["sim"])
         t_sim = time.perf_counter() - t0
         clock.simulate += t_sim
+        with clock.measure("cost"):
+            rests = rest_postures(model, pts)
         for j, traj in enumerate(trajs):
-            fields = _episode(key, traj, task, config, st, pts[j], clock)
+            fields = _episode(key, traj, task, config, st, pts[j], rests[j], clock)
             opt_info: dict[str, Any] = {"group": g, "pos": pos0 + j, "size": pos0 + len(pts)}
             timing: dict[str, Any] = {"simulate": t_sim / len(pts), "batch": len(pts)}
             if j == 0 and info is not None:
@@ -525,23 +640,33 @@ def _run_loop(model: ArmModel, task: Task, config: dict, writer: RunWriter, st: 
                 return
 
 
-def _restore(config: dict, episodes: list[dict], n_muscles: int) -> _State:
+def _told(e: dict) -> float:
+    """What the optimiser was told for a recorded episode (a task-mode penalty: +inf)."""
+    if "y" in e:
+        return float(e["y"])
+    return math.inf if e.get("penalised", False) else float(e["J_total"])
+
+
+def _restore(config: dict, episodes: list[dict], model: ArmModel, task: Task) -> _State:
     """Optimiser and loop state after the recorded episodes (see the module docstring)."""
-    opt = _make_optimizer(config, n_muscles)
+    tc = _task_constraint(config, model, task)
+    opt = _make_optimizer(config, model.n_muscles, tc)
     penalty = _Penalty()
-    st = _State(opt=opt, penalty=penalty, n_done=len(episodes), group=-1)
+    st = _State(opt=opt, penalty=penalty, n_done=len(episodes), group=-1, tc=tc)
     if not episodes:
         return st
     for e in episodes:
         if not e.get("penalised", False):
             penalty.add(float(e["J_total"]))
         st.best_J = min(st.best_J, float(e["J_total"]))
+    if tc is not None:  # the anchors an uninterrupted run would hold: the told stimulations
+        tc.add_anchors(np.array([e["u"] for e in episodes], dtype=float))
     lead_i = max(i for i, e in enumerate(episodes) if "state" in e.get("opt", {}))
     lead = episodes[lead_i]["opt"]
     state = dict(lead["state"])
     state["X"] = [list(map(float, e["u"])) for e in episodes]
-    state["y"] = [float(e["J_total"]) for e in episodes]
-    st.opt = type(opt).from_state(state)
+    state["y"] = [_told(e) for e in episodes]
+    st.opt = type(opt).from_state(state, constraints=opt.constraints)
     st.group = int(lead["group"])
     n_in_group = len(episodes) - lead_i
     size = int(lead.get("size", 1))
@@ -613,7 +738,12 @@ def _result(path: Path, config: dict, model: ArmModel, task: Task, n_resumed: in
         raise ValueError(f"{path}: the run holds no episode")
     kept = kept or {}
     J = np.array([float(e["J_total"]) for e in eps])
-    order = _top_distinct([e["u"] for e in eps], J, N_TOP)
+    penalised = np.array([bool(e.get("penalised", False)) for e in eps])
+    # task mode: a penalised episode (failed, or missed the task) never ranks before a valid
+    # one, whatever its recorded penalty (which before the first valid episode is arbitrary)
+    task_mode = (config.get("constraint") or {}).get("mode") == "task"
+    J_rank = np.where(penalised, np.inf, J) if task_mode and not penalised.all() else J
+    order = _top_distinct([e["u"] for e in eps], J_rank, N_TOP)
     top = [(i, float(J[i]), _trajectory(run, i, kept, full=k == 0))
            for k, i in enumerate(order)]
     best = order[0]
@@ -622,8 +752,8 @@ def _result(path: Path, config: dict, model: ArmModel, task: Task, n_resumed: in
         path=path, config=config, model=model, task=task, cost=config["cost"],
         U=np.array([e["u"] for e in eps], dtype=float), J=J,
         status=[str(e.get("status")) for e in eps],
-        penalised=np.array([bool(e.get("penalised", False)) for e in eps]),
-        best_so_far=np.minimum.accumulate(J), best_index=best,
+        penalised=penalised, missed=np.array([bool(e.get("missed", False)) for e in eps]),
+        best_so_far=np.minimum.accumulate(J_rank), best_index=best,
         best_u=np.array(eps[best]["u"], dtype=float), best_J=float(J[best]),
         best_terms=dict(eps[best].get("costs", {})), best_traj=best_traj,
         best_measures=_measures(best_traj, model), top=top, timings=timings,
@@ -656,6 +786,10 @@ def run_experiment(
     chunk: int = RANDOM_CHUNK,
     cost_options: Mapping[str, Any] | None = None,
     fsync: bool = True,
+    constraint: str = "task",
+    tol: float = DEFAULT_TOL,
+    pool: int = DEFAULT_POOL,
+    transform: str = "log",
 ) -> RunResult:
     """Run one optimisation (module docstring) and record it; returns a :class:`RunResult`.
 
@@ -680,6 +814,12 @@ def run_experiment(
         fsync: sync the run file to disk in the background, at most once a second (power-loss
             safety; a killed process loses only the episode in flight either way; see
             arm26.recording).
+        constraint: "task" (default): only stimulations whose rest posture fulfils the task
+            within ``tol`` are asked (arm26.feasible), and the objective J_total is J_opt;
+            "penalty": the paper's eq. 7 literally, J_total = task term + weight * J_opt.
+        tol: the task tolerance of the "task" mode [m] (default 5 mm).
+        pool: number of feasible points BO draws its initial design and restarts from.
+        transform: task mode: what the GP is told, "log" (log J_opt, default) or "none".
 
     Raises:
         ValueError: a bad argument (the message names it), or a resume file whose recorded
@@ -701,7 +841,8 @@ def run_experiment(
     key = _costs.resolve(cost)
     task = PointToManifold.for_model(model) if task is None else task
     config = _make_config(model, task, key, optimizer, iters, n_init, beta, restarts, seed,
-                          duration, batch_size, chunk, _check_sim(sim), dict(cost_options or {}))
+                          duration, batch_size, chunk, _check_sim(sim), dict(cost_options or {}),
+                          _constraint_config(constraint, tol, pool, transform))
     json.loads(_dumps(config))  # JSON-able, else TypeError now rather than mid-run
     if resume is not None:
         return _execute(model, task, config, Path(resume), progress, fsync, resume=True)
@@ -728,6 +869,11 @@ def resume_experiment(path: str | Path, iters: int | None = None,
     for k in ("cost", "optimizer", "optimizer_settings", "iters", "n_init", "task"):
         if k not in config:
             raise ValueError(f"{path}: not a run of arm26.experiment (config lacks {k!r})")
+    mode = (config.get("constraint") or {}).get("mode")
+    if mode not in CONSTRAINT_MODES:
+        raise ValueError(f"{path}: the run file does not say which constraint mode made it "
+                         f"(config 'constraint' is {config.get('constraint')!r}; known modes: "
+                         f"{', '.join(CONSTRAINT_MODES)}); it cannot be resumed")
     if iters is not None:
         config["iters"] = _check_int("iters", iters, 1)
         config["budget"] = config["n_init"] + config["iters"]
@@ -735,6 +881,13 @@ def resume_experiment(path: str | Path, iters: int | None = None,
     model = run.model()
     task = task_from_dict(config["task"])
     return _execute(model, task, config, path, progress, fsync, resume=True)
+
+
+def _file_error(exc: OSError, path: Path) -> OSError:
+    """``exc`` naming the run file (a full disk's EFBIG/ENOSPC from a write names none)."""
+    if exc.filename is not None:
+        return exc
+    return type(exc)(exc.errno, f"{exc.strerror or exc} (writing the run file)", str(path))
 
 
 def _execute(model: ArmModel, task: Task, config: dict, path: Path,
@@ -746,11 +899,17 @@ def _execute(model: ArmModel, task: Task, config: dict, path: Path,
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             _check_resume_config(path, read_run(path).config, config)
-            writer = RunWriter.resume(path, model=model, fsync=fsync, config_update={
-                k: config[k] for k in _RESUMABLE_KEYS})
+            try:
+                writer = RunWriter.resume(path, model=model, fsync=fsync, config_update={
+                    k: config[k] for k in _RESUMABLE_KEYS})
+            except OSError as exc:
+                raise _file_error(exc, path) from exc
         episodes = list(writer.episodes)
     else:
-        writer = RunWriter(path, config, model, fsync=fsync)
+        try:
+            writer = RunWriter(path, config, model, fsync=fsync)
+        except OSError as exc:
+            raise _file_error(exc, path) from exc
         episodes = []
     total = config["n_init"] + config["iters"]
     label = _label(config)
@@ -759,7 +918,7 @@ def _execute(model: ArmModel, task: Task, config: dict, path: Path,
     n_resumed = len(episodes)
     st = _State(opt=None, penalty=_Penalty(), n_done=n_resumed, group=-1)
     try:
-        st = _restore(config, episodes, model.n_muscles)
+        st = _restore(config, episodes, model, task)
 
         def report(last: float | None) -> None:
             if progress is not None:
@@ -778,8 +937,14 @@ def _execute(model: ArmModel, task: Task, config: dict, path: Path,
         writer.close(status=intr.status)
         raise ExperimentInterrupted(path, writer.n_episodes, intr.signum) from None
     except BaseException as exc:
-        writer.__exit__(type(exc), exc, None)
-        raise
+        if not isinstance(exc, OSError):
+            writer.__exit__(type(exc), exc, None)
+            raise
+        # e.g. the disk is full: closing cannot write the footer either; the file stays
+        # readable up to its last complete episode. Say which file.
+        with contextlib.suppress(OSError):
+            writer.__exit__(type(exc), exc, None)
+        raise _file_error(exc, path) from exc
     interrupted = intr.requested and st.n_done < total
     writer.close(status=intr.status if interrupted else "finished")
     if interrupted:

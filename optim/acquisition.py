@@ -24,7 +24,13 @@ import numpy as np
 
 from optim.gp import GaussianProcess
 
-__all__ = ["ucb", "maximize_box", "BoxMaxResult"]
+__all__ = [
+    "ucb",
+    "maximize_box",
+    "BoxMaxResult",
+    "maximize_constrained",
+    "ConstrainedMaxResult",
+]
 
 # sigma is floored at sqrt(1e-12 alpha): below that the variance is round-off, and treating sigma as
 # constant there keeps its gradient (d var / 2 sigma) finite
@@ -260,3 +266,309 @@ def _covered(x: np.ndarray, f: np.ndarray, active: np.ndarray, tol: float) -> np
 def _projected_gradient_small(x: np.ndarray, g: np.ndarray, gtol: float) -> np.ndarray:
     """Per row: is the projected gradient (of the minimisation) below gtol in the max norm?"""
     return np.abs(np.clip(x - g, 0.0, 1.0) - x).max(axis=1) <= gtol
+
+
+# ---------------------------------------------------------------------- known constraints
+class ConstrainedMaxResult(NamedTuple):
+    """Outcome of :func:`maximize_constrained`."""
+
+    x: np.ndarray  # (d,) the chosen feasible point
+    value: float  # acquisition value there
+    source: str  # "polished" (an SLSQP end point), "restored" (pulled back into the set), "start"
+    n_polished: int  # starts polished by SLSQP
+    n_rounds: int  # lockstep rounds (each one batched acquisition and constraint call)
+    n_evals: int  # points evaluated by the acquisition during the polish
+    n_infeasible_ends: int  # SLSQP end points that violated g <= 0 (restored or dropped)
+
+
+_KERNEL: list = []  # [kernel or None], decided on first use
+
+
+def _slsqp_kernel() -> Callable | None:
+    """scipy's reverse-communication SLSQP step (scipy >= 1.16), or None if unavailable.
+
+    It is a private scipy routine, so on first use it is tried on a small problem with a known
+    answer (min (x0 - 0.3)^2 + (x1 - 0.6)^2 subject to x0 + x1 <= 0.5 in the unit square:
+    (0.1, 0.4)); if it is missing, its signature changed or the answer is wrong, the public
+    sequential path is used and a RuntimeWarning says so.
+    """
+    if not _KERNEL:
+        kernel = None
+        try:
+            from scipy.optimize._slsqplib import slsqp as kernel
+
+            target = np.array([0.3, 0.6])
+
+            def f(U: np.ndarray, order: int) -> tuple[np.ndarray, ...]:
+                r = U - target
+                val, grad = -(r**2).sum(axis=1), -2.0 * r
+                return (val,) if order == 0 else (val, grad)
+
+            def c(U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                return (U.sum(axis=1) - 0.5)[:, None], np.ones((U.shape[0], 1, 2))
+
+            x = _slsqp_lockstep(kernel, f, c, np.array([[0.9, 0.9], [0.0, 0.1]]), 50, 1e-12)[0]
+            if not np.allclose(x, [[0.1, 0.4], [0.1, 0.4]], atol=1e-6):
+                raise ValueError(f"probe ended at {x.tolist()}")
+        except Exception as exc:  # any failure means: do not use it
+            import warnings
+
+            warnings.warn(
+                f"optim: scipy's SLSQP kernel is unusable here ({type(exc).__name__}: {exc}); "
+                "constrained asks run their SLSQP solves one after another (slower)",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            kernel = None
+        _KERNEL.append(kernel)
+    return _KERNEL[0]
+
+
+def _finite_constraints(g: np.ndarray, dg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """g, dg with NaN rows replaced by a clear violation (SLSQP cannot digest NaN)."""
+    bad = ~np.isfinite(g)
+    if not bad.any() and np.all(np.isfinite(dg)):
+        return g, dg
+    finite = g[~bad]
+    big = 10.0 * max(1.0, float(np.abs(finite).max()) if finite.size else 1.0)
+    g = np.where(bad, big, g)
+    dg = np.where(np.isfinite(dg) & ~bad[:, :, None], dg, 0.0)
+    return g, dg
+
+
+def maximize_constrained(
+    fun: Callable[[np.ndarray, int], tuple[np.ndarray, ...]],
+    con: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    starts: np.ndarray,
+    polish: int = 4,
+    maxiter: int = 40,
+    ftol: float = 1e-9,
+    restore_steps: int = 30,
+    margin: float = 1e-8,
+) -> ConstrainedMaxResult:
+    """Maximise ``fun`` over [0, 1]^d subject to ``con(u) <= 0`` from feasible ``starts``.
+
+    ``fun(U, order)`` is vectorised like the UCB (order 0: values (m,); 1: values and gradients
+    (m, d); 2: also Hessians (m, d, d), used once for scaling); ``con(U)`` returns g (m, k) and
+    the Jacobians (m, k, d).  Every start must be feasible (the caller's sampler guarantees it).
+    Method:
+
+    1. the acquisition at all starts, one batched call;
+    2. the ``polish`` best starts are polished by SLSQP (scipy's, analytic gradients and
+       constraint Jacobians, box bounds), all of them in lockstep: each round is one batched
+       acquisition call and one batched constraint call for every start that needs a new point.
+       SLSQP sees the objective divided by its typical curvature at those starts and each
+       constraint divided by the median norm of its gradient there (scale-free tolerances);
+    3. an end point with some g > 0 (SLSQP meets constraints only to its tolerance, and is
+       given them tightened by ``margin``, a distance in u) is restored (:func:`_restore`):
+       Gauss-Newton steps onto the violated constraints, else bisection on the segment from its
+       (feasible) start, ``restore_steps`` halvings, keeping the feasible side;
+    4. the result is the best, by acquisition value, of the feasible end points and *all*
+       starts, so it is always feasible and never worse than the best start.
+    """
+    starts = np.array(starts, dtype=float)
+    k, d = starts.shape
+    values = np.asarray(fun(starts, 0), dtype=float)
+    order = np.argsort(-values, kind="stable")[: max(0, min(polish, k))]
+    best_i = int(np.argmax(values))
+    best = (float(values[best_i]), starts[best_i].copy(), "start")
+    if order.size == 0:
+        return ConstrainedMaxResult(best[1], best[0], "start", 0, 0, 0, 0)
+    # SLSQP's quasi-Newton model starts from the identity: scale the objective so that its
+    # curvature at the polished starts is about 1, else the first steps are far too long/short
+    hess = np.asarray(fun(starts[order], 2)[2], dtype=float)
+    scale = float(np.median(np.abs(np.linalg.eigvalsh(0.5 * (hess + hess.transpose(0, 2, 1))))
+                            .max(axis=1)))
+    scale = scale if np.isfinite(scale) and scale > 0.0 else 1.0
+
+    def scaled(U: np.ndarray, o: int) -> tuple[np.ndarray, ...]:
+        return tuple(np.asarray(v, dtype=float) / scale for v in fun(U, o))
+
+    # each constraint in units of distance (in u): divided by the median norm of its gradient at
+    # the polished starts, so SLSQP's absolute tolerances mean the same whatever units g has
+    dg0 = _finite_constraints(*con(starts[order]))[1]
+    cscale = np.median(np.linalg.norm(dg0, axis=2), axis=0)
+    cscale = np.where(np.isfinite(cscale) & (cscale > 0.0), cscale, 1.0)
+
+    def con_scaled(U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # tightened by `margin` (a distance in u): SLSQP meets an active constraint only to its
+        # tolerance, and a point a hair outside is not feasible
+        g, dg = _finite_constraints(*con(U))
+        return g / cscale + margin, dg / cscale[:, None]
+
+    kernel = _slsqp_kernel()
+    if kernel is not None:
+        ends, rounds, n_evals = _slsqp_lockstep(
+            kernel, scaled, con_scaled, starts[order], maxiter, ftol
+        )
+    else:  # scipy without the kernel (tested by disabling it)
+        ends, rounds, n_evals = _slsqp_sequential(
+            scaled, con_scaled, starts[order], maxiter, ftol
+        )
+    end_vals = np.asarray(fun(ends, 0), dtype=float)
+    g = con(ends)[0]
+    ok = np.all(g <= 0.0, axis=1)
+    n_bad = int((~ok).sum())
+    source = np.array(["polished"] * ends.shape[0], dtype=object)
+    if n_bad and restore_steps > 0:
+        bad = np.flatnonzero(~ok)
+        pulled = _restore(con, starts[order][bad], ends[bad], restore_steps)
+        ends[bad] = pulled
+        end_vals[bad] = np.asarray(fun(pulled, 0), dtype=float)
+        ok[bad] = True  # the bisection keeps the feasible side of every segment
+        source[bad] = "restored"
+    for i in np.flatnonzero(ok):
+        if end_vals[i] > best[0]:
+            best = (float(end_vals[i]), ends[i].copy(), str(source[i]))
+    return ConstrainedMaxResult(best[1], best[0], best[2], int(order.size), rounds, n_evals, n_bad)
+
+
+def _restore(con: Callable, inside: np.ndarray, outside: np.ndarray, steps: int) -> np.ndarray:
+    """Feasible points next to the infeasible ``outside`` rows (``inside``: their feasible starts).
+
+    First up to three Gauss-Newton steps on the violated constraints, each aiming a distance
+    1e-9, 1e-7, 1e-5 (in u) inside, kept where they end feasible (SLSQP's ends are typically out
+    by ~1e-12, so one step suffices and moves ~1e-9); the rows still infeasible get the bisection
+    of :func:`_pull_back` towards their start.
+    """
+    x = outside.copy()
+    todo = np.arange(x.shape[0])
+    for depth in (1e-9, 1e-7, 1e-5):
+        g, dg = _finite_constraints(*con(x[todo]))
+        viol = g > 0.0
+        norm2 = np.einsum("mkd,mkd->mk", dg, dg)
+        norm = np.sqrt(norm2)
+        # the violated constraints' Newton corrections, summed (few constraints are active)
+        step = np.where(viol & (norm2 > 0.0), (g + depth * norm) / np.where(norm2 > 0, norm2, 1.0),
+                        0.0)
+        trial = np.clip(x[todo] - np.einsum("mk,mkd->md", step, dg), 0.0, 1.0)
+        ok = np.all(con(trial)[0] <= 0.0, axis=1)
+        x[todo[ok]] = trial[ok]
+        todo = todo[~ok]
+        if todo.size == 0:
+            return x
+    x[todo] = _pull_back(con, inside[todo], outside[todo], steps)
+    return x
+
+
+def _pull_back(con: Callable, inside: np.ndarray, outside: np.ndarray, steps: int) -> np.ndarray:
+    """Bisection on the segments inside -> outside: the feasible point nearest ``outside`` found.
+
+    ``inside`` rows are feasible, ``outside`` rows are not; the invariant keeps t_lo feasible, so
+    the result is feasible (t = 0 is the start itself).  Batched: one constraint call a halving.
+    """
+    lo = np.zeros(inside.shape[0])
+    hi = np.ones(inside.shape[0])
+    step = outside - inside
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        ok = np.all(con(inside + mid[:, None] * step)[0] <= 0.0, axis=1)
+        lo = np.where(ok, mid, lo)
+        hi = np.where(ok, hi, mid)
+    return np.clip(inside + lo[:, None] * step, 0.0, 1.0)
+
+
+def _slsqp_lockstep(
+    kernel: Callable,
+    fun: Callable,
+    con: Callable,
+    x0: np.ndarray,
+    maxiter: int,
+    ftol: float,
+) -> tuple[np.ndarray, int, int]:
+    """SLSQP from every row of x0, advanced together by scipy's reverse-communication kernel.
+
+    Each instance follows exactly the protocol of ``scipy.optimize.minimize(method="SLSQP")``:
+    objective and constraint values are handed over when the kernel asks for them (mode 1),
+    gradients and Jacobians when it asks for those (mode -1).  Values and gradients are computed
+    together (order 1), so a gradient request at the last evaluated point costs nothing.
+    Minimises -fun subject to -g >= 0 and the unit box.
+    """
+    p, n = x0.shape
+    xs = np.clip(x0.copy(), 0.0, 1.0)
+    a, da = fun(xs, 1)
+    g, dg = _finite_constraints(*con(xs))
+    m = g.shape[1]
+    n_evals = p
+    xl, xu = np.zeros(n), np.ones(n)
+    size = n * (n + 1) // 2 + 3 * m * n + 9 * m + 8 * n * n + 35 * n + 28
+    runs = []
+    for i in range(p):
+        state = {
+            "acc": float(ftol), "alpha": 0.0, "f0": 0.0, "gs": 0.0, "h1": 0.0, "h2": 0.0,
+            "h3": 0.0, "h4": 0.0, "t": 0.0, "t0": 0.0, "tol": 10.0 * ftol, "exact": 0,
+            "inconsistent": 0, "reset": 0, "iter": 0, "itermax": int(maxiter), "line": 0,
+            "m": m, "meq": 0, "mode": 0, "n": n,
+        }
+        runs.append({
+            "state": state,
+            "x": xs[i].copy(),
+            "f": float(-a[i]),
+            "grad": -da[i].copy(),
+            "C": np.asfortranarray(-dg[i]),
+            "d": -g[i].copy(),
+            "mult": np.zeros(m + 2 * n + 2),
+            "buffer": np.zeros(size),
+            "indices": np.zeros(m + 2 * n + 2, dtype=np.int32),
+            # the last evaluated point and its gradient / Jacobian (for the mode -1 requests)
+            "cache": (xs[i].copy(), -da[i].copy(), np.asfortranarray(-dg[i])),
+        })
+    active = list(range(p))
+    rounds = 0
+    while active:
+        need = []
+        for i in active:
+            r = runs[i]
+            while True:  # until this instance needs a new evaluation or has finished
+                kernel(r["state"], r["f"], r["grad"], r["C"], r["d"], r["x"], r["mult"], xl, xu,
+                       r["buffer"], r["indices"])
+                mode = r["state"]["mode"]
+                if mode == -1:
+                    cx, cg, cC = r["cache"]
+                    if np.array_equal(cx, np.clip(r["x"], 0.0, 1.0)):
+                        # the gradient at the point just evaluated: computed with its value
+                        r["grad"], r["C"] = cg.copy(), np.array(cC, order="F")
+                        continue
+                if abs(mode) == 1:
+                    need.append(i)
+                break
+        active = need
+        if need:
+            rounds += 1
+            U = np.clip(np.array([runs[i]["x"] for i in need]), 0.0, 1.0)
+            a, da = fun(U, 1)
+            g, dg = _finite_constraints(*con(U))
+            n_evals += len(need)
+            for j, i in enumerate(need):
+                r = runs[i]
+                r["cache"] = (U[j].copy(), -da[j].copy(), np.asfortranarray(-dg[j]))
+                if r["state"]["mode"] == 1:
+                    r["f"], r["d"] = float(-a[j]), -g[j].copy()
+                else:
+                    r["grad"], r["C"] = -da[j].copy(), np.asfortranarray(-dg[j])
+    return np.clip(np.array([r["x"] for r in runs]), 0.0, 1.0), rounds, n_evals
+
+
+def _slsqp_sequential(
+    fun: Callable, con: Callable, x0: np.ndarray, maxiter: int, ftol: float
+) -> tuple[np.ndarray, int, int]:
+    """The same solves one after another through the public ``scipy.optimize.minimize``."""
+    from scipy.optimize import minimize
+
+    ends = np.empty_like(x0)
+    n_evals = 0
+    for i, x in enumerate(x0):
+        def obj(u: np.ndarray) -> tuple[float, np.ndarray]:
+            a, da = fun(u[None, :], 1)
+            return float(-a[0]), -da[0]
+
+        cons = {
+            "type": "ineq",
+            "fun": lambda u: -_finite_constraints(*con(u[None, :]))[0][0],
+            "jac": lambda u: -_finite_constraints(*con(u[None, :]))[1][0],
+        }
+        res = minimize(obj, x, jac=True, method="SLSQP", bounds=[(0.0, 1.0)] * x0.shape[1],
+                       constraints=[cons], options={"maxiter": maxiter, "ftol": ftol})
+        ends[i] = np.clip(res.x, 0.0, 1.0)
+        n_evals += int(res.nfev)
+    return ends, 0, n_evals

@@ -575,7 +575,7 @@ def test_not_mcap_and_corrupted_files(tmp_path, run_file, model):
     assert len(damaged) == 4
     with pytest.raises(RecordingError, match=r"bad_traj\.mcap: episode 1: damaged"):
         damaged.trajectory(1)
-    with pytest.raises(RecordingError, match=r"bad_traj\.mcap: episode 1"):
+    with pytest.raises(RecordingError, match=r"bad_traj\.mcap: 1 damaged episode\(s\): episode 1"):
         read_run(bad, validate=True)
     damaged.trajectory(0)                     # the other episodes stay readable
 

@@ -82,11 +82,17 @@ def _read_chunk(f, chunk: _Chunk) -> list:
 
 
 def _chunk_record(f, chunk: _Chunk) -> Chunk:
+    """The chunk record at ``chunk.offset``, its lengths checked against each other (mcap's
+    parser accepts a records length beyond the record, and zstd ignores what follows a
+    frame)."""
     f.seek(chunk.offset)
-    op, _ = struct.unpack("<BQ", f.read(9))
-    if op != Opcode.CHUNK:
-        raise McapError(f"no chunk record at byte {chunk.offset}")
-    return Chunk.read(ReadDataStream(f))
+    op, length = struct.unpack("<BQ", f.read(9))
+    body = f.read(length) if op == Opcode.CHUNK and length < 1 << 40 else b""
+    rec = Chunk.read(ReadDataStream(io.BytesIO(body))) if len(body) == length else None
+    at = 32 + len(rec.compression.encode()) if rec else 0
+    if rec is None or struct.unpack_from("<Q", body, at)[0] != length - at - 8:
+        raise McapError(f"damaged chunk record at byte {chunk.offset}")
+    return rec
 
 
 def _chunk_messages(f, chunk: _Chunk) -> list[tuple[int, int, bytes]]:
@@ -304,9 +310,16 @@ class Run:
         return min(finite, key=lambda i: js[i])
 
     def validate(self) -> None:
-        """Read and decode every trajectory (RecordingError on the first damaged one)."""
+        """Read and decode every trajectory; RecordingError naming every damaged episode."""
+        damaged = []
         for i in range(len(self)):
-            self.trajectory(i)
+            try:
+                self.trajectory(i)
+            except RecordingError as exc:
+                damaged.append(str(exc).removeprefix(f"{self.path}: "))
+        if damaged:
+            raise RecordingError(f"{self.path}: {len(damaged)} damaged episode(s): "
+                                 + "; ".join(damaged))
 
     def messages(self, i: int) -> list[tuple[str, int, bytes]]:
         """(topic, log time, data) of every message of episode ``i``, in file order: the

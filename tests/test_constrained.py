@@ -169,3 +169,25 @@ def test_tiny_task_mode_study(tmp_path):
     assert manifest["settings"]["constraint"] == "task"
     for row in manifest["tableS1"]:
         assert row["miss"] is not None and row["miss"] <= 0.01
+
+
+def test_task_run_messages_validate_against_their_schemas(task_run):
+    """A real task-mode run file: every JSON message (the episode summaries with the rest
+    posture fields, the run with the constraint config) validates against its channel's
+    schema, with mcap's own reader."""
+    import json
+
+    import jsonschema
+    from mcap.reader import make_reader
+
+    seen = set()
+    with open(task_run.path, "rb") as f:
+        validators = {}
+        for schema, channel, message in make_reader(f, validate_crcs=True).iter_messages():
+            if channel.message_encoding != "json":
+                continue
+            if schema.id not in validators:
+                validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            validators[schema.id].validate(json.loads(message.data))
+            seen.add(channel.topic)
+    assert {"/arm26/episode", "/arm26/run"} <= seen

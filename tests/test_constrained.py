@@ -191,3 +191,18 @@ def test_task_run_messages_validate_against_their_schemas(task_run):
             validators[schema.id].validate(json.loads(message.data))
             seen.add(channel.topic)
     assert {"/arm26/episode", "/arm26/run"} <= seen
+
+
+def test_resume_refuses_a_file_without_a_constraint_mode(default_model, tmp_path, task_run):
+    """A run file whose configuration does not say which mode made it is not resumed."""
+    from arm26.experiment import resume_experiment
+    from arm26.recording import RunWriter
+
+    config = dict(read_run(task_run.path).config)
+    del config["constraint"]
+    path = tmp_path / "old.mcap"
+    traj = task_run.best_traj
+    with RunWriter(path, config, default_model, fsync=False) as w:
+        w.write_episode(0, traj, {"u": [float(x) for x in traj.u], "J_total": 1.0})
+    with pytest.raises(ValueError, match="does not say which constraint mode made it"):
+        resume_experiment(path)

@@ -198,3 +198,30 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     assert main(["--resume", str(mcap), "--iters", "4", "--quiet", "--no-figures"]) == 0
     run = read_run(mcap)
     assert len(run) == 5 and run.config["iters"] == 4
+
+
+def test_settle_time_is_the_start_of_the_final_hold(default_model):
+    """PAPER.md's rest: the settle time is the first sample of the last run of samples below
+    settle_speed, which lasts settle_hold (10 samples of 2 ms) and ends the episode."""
+    tr = arm26.simulate(default_model, GENTLE_U, time_cap=2.0)
+    assert tr.status == "ok"
+    hold = 10
+    speed = tr.hand_speed
+    assert np.all(speed[-hold:] < 1e-4) and speed[-hold - 1] >= 1e-4
+    assert tr.settle_time == tr.t[-hold]
+
+
+#: Accepted and rejected steps of two movements at the default settings (rtol 1e-6, 5 ms max
+#: step; docs/simulation.md). Integer counts; a tolerance of 3 % absorbs an accept/reject flip
+#: that a last-bit difference of another CPU's libm could cause, and nothing more: a changed
+#: safety factor, growth limit or error scale moves them by 10 % or more.
+STEP_COUNTS = {"gentle": (426, 68), "strong": (482, 9)}
+
+
+@pytest.mark.parametrize("name,u", [("gentle", GENTLE_U),
+                                    ("strong", [0.6, 0.1, 0.05, 0.4, 0.3, 0.2])])
+def test_step_counts_of_the_step_size_control(default_model, name, u):
+    tr = arm26.simulate(default_model, u, time_cap=2.0)
+    steps, rejected = STEP_COUNTS[name]
+    assert abs(tr.meta["steps"] - steps) <= 0.03 * steps, tr.meta
+    assert abs(tr.meta["rejected_steps"] - rejected) <= max(2, 0.1 * rejected), tr.meta

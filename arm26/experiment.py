@@ -150,6 +150,8 @@ class RunResult:
         missed: task mode: which episodes did not come to rest where their rest posture was
             checked (more than tol from it at the end: another basin or a capped creep);
             they are penalised too.
+        rest_gap: per episode, the distance of its last sample's hand from the posture its
+            stimulation comes to rest in [m] (arm26.rest; NaN for a failed episode).
         best_so_far: running minimum of J (n,).
         best_index, best_u, best_J: the best episode.
         best_terms: its cost terms (:func:`arm26.costs.terms`).
@@ -177,6 +179,7 @@ class RunResult:
     status: list[str]
     penalised: np.ndarray
     missed: np.ndarray
+    rest_gap: np.ndarray
     best_so_far: np.ndarray
     best_index: int
     best_u: np.ndarray
@@ -223,6 +226,7 @@ class RunResult:
                 "endpoint": [float(x) for x in tr.endpoint],
                 "endpoint_height_pct_L": endpoint_height(tr, self.model),
                 "peak_speed": float(np.max(tr.hand_speed)) if tr.n else None,
+                "rest_gap": _finite_or_none(self.rest_gap[self.best_index]),
                 "measures": measures,
             },
             "top": [{"index": i, "J_total": j} for i, j, _ in self.top],
@@ -230,6 +234,7 @@ class RunResult:
             "status_counts": statuses,
             "n_penalised": int(np.sum(self.penalised)),
             "n_missed": int(np.sum(self.missed)),
+            "rest_gap": _gap_stats(self.rest_gap),
             "timings": self.timings,
             "warnings": self.warnings,
         }
@@ -241,6 +246,19 @@ class RunResult:
         data = {**self.summary(), **dict(extra or {})}
         path.write_text(json.dumps(json.loads(_dumps(data)), indent=1) + "\n")
         return path
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _gap_stats(gap: np.ndarray) -> dict:
+    """How far the episodes' last samples are from their rest postures [m]."""
+    g = gap[np.isfinite(gap)]
+    if not g.size:
+        return {"median": None, "max": None, "over_2mm": 0}
+    return {"median": float(np.median(g)), "max": float(g.max()),
+            "over_2mm": int((g > 2e-3).sum())}
 
 
 def endpoint_height(traj: Trajectory, model: ArmModel) -> float | None:
@@ -291,7 +309,11 @@ def _check_duration(duration: Any) -> float | None:
     return d
 
 
-def _constraint_config(constraint: str, tol: float, pool: int) -> dict:
+#: How a task-mode run tells J_opt to the GP: "log" (default) or "none" (J_opt itself).
+TRANSFORMS = ("log", "none")
+
+
+def _constraint_config(constraint: str, tol: float, pool: int, transform: str = "log") -> dict:
     if constraint not in CONSTRAINT_MODES:
         raise ValueError(f"constraint must be one of {', '.join(CONSTRAINT_MODES)}, got "
                          f"{constraint!r}")
@@ -300,9 +322,12 @@ def _constraint_config(constraint: str, tol: float, pool: int) -> dict:
     tol = float(tol)
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a positive distance [m], got {tol!r}")
+    if transform not in TRANSFORMS:
+        raise ValueError(f"transform must be one of {', '.join(TRANSFORMS)}, got {transform!r}")
     return {"mode": "task", "tol": tol, "pool": _check_int("pool", pool, 1),
             "objective": "J_opt of stimulations whose rest posture fulfils the task within tol",
-            "told": "log(J_opt)", "missed": "rest_gap > tol: penalty"}
+            "told": "log(J_opt)" if transform == "log" else "J_opt",
+            "missed": "rest_gap > tol: penalty"}
 
 
 def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: int,
@@ -424,10 +449,12 @@ def _evaluate(key: str, traj: Trajectory, task: Task, config: dict, st: _State,
         missed = (config["duration"] is None
                   and not (out.get("rest_gap", math.inf) <= tol and out["feasible"]))
         out["missed"] = bool(missed)
-        if missed:
+        if missed or not (math.isfinite(raw) and raw >= 0):
             raw_y = math.nan
-        else:
-            raw_y = math.log(max(raw, 1e-300)) if math.isfinite(raw) and raw >= 0 else math.nan
+        elif config["constraint"].get("told") == "J_opt":
+            raw_y = raw
+        else:  # J_opt spans decades over the feasible set: the GP models its logarithm
+            raw_y = math.log(max(raw, 1e-300))
     else:
         missed = False
         raw_y = raw
@@ -744,6 +771,7 @@ def _result(path: Path, config: dict, model: ArmModel, task: Task, n_resumed: in
         U=np.array([e["u"] for e in eps], dtype=float), J=J,
         status=[str(e.get("status")) for e in eps],
         penalised=penalised, missed=np.array([bool(e.get("missed", False)) for e in eps]),
+        rest_gap=np.array([float(e.get("rest_gap", math.nan)) for e in eps]),
         best_so_far=np.minimum.accumulate(J_rank), best_index=best,
         best_u=np.array(eps[best]["u"], dtype=float), best_J=float(J[best]),
         best_terms=dict(eps[best].get("costs", {})), best_traj=best_traj,
@@ -780,6 +808,7 @@ def run_experiment(
     constraint: str = "task",
     tol: float = DEFAULT_TOL,
     pool: int = DEFAULT_POOL,
+    transform: str = "log",
 ) -> RunResult:
     """Run one optimisation (module docstring) and record it; returns a :class:`RunResult`.
 
@@ -809,6 +838,7 @@ def run_experiment(
             "penalty": the paper's eq. 7 literally, J_total = task term + weight * J_opt.
         tol: the task tolerance of the "task" mode [m] (default 5 mm).
         pool: number of feasible points BO draws its initial design and restarts from.
+        transform: task mode: what the GP is told, "log" (log J_opt, default) or "none".
 
     Raises:
         ValueError: a bad argument (the message names it), or a resume file whose recorded
@@ -831,7 +861,7 @@ def run_experiment(
     task = PointToManifold.for_model(model) if task is None else task
     config = _make_config(model, task, key, optimizer, iters, n_init, beta, restarts, seed,
                           duration, batch_size, chunk, _check_sim(sim), dict(cost_options or {}),
-                          _constraint_config(constraint, tol, pool))
+                          _constraint_config(constraint, tol, pool, transform))
     json.loads(_dumps(config))  # JSON-able, else TypeError now rather than mid-run
     if resume is not None:
         return _execute(model, task, config, Path(resume), progress, fsync, resume=True)

@@ -52,29 +52,7 @@ from numba.extending import intrinsic
 from . import _mjc
 from .equilibrium import relaxed_start
 from .model import ArmModel
-from .muscle import (
-    C_ETA,
-    DF_SEE0,
-    DW_ASC,
-    DW_DES,
-    F_MAX,
-    HATZE_LAMBDA_MAX,
-    K_ACT,
-    K_PEE,
-    K_SEEL,
-    K_SEENL,
-    L_CEOPT,
-    L_PEE0_ABS,
-    L_SEE0,
-    L_SEENLL,
-    NU_ACT,
-    NU_ASC,
-    NU_DES,
-    NU_PEE,
-    NU_SEE,
-    Q0,
-    _static_l_ce,
-)
+from .muscle import HATZE_LAMBDA_MAX, L_CEOPT, _muscle_static
 
 __all__ = ["RestPosture", "RestPostures", "rest_posture", "rest_postures", "rest_alternatives",
            "limit_torque", "RestOptions"]
@@ -169,134 +147,6 @@ class RestOptions:
     du: float = 0.1
     max_iter: int = 60
     fold_jump: float = 0.05
-
-
-# ---------------------------------------------------------------------------------------------
-# Compiled kernels: muscle statics with derivatives
-# ---------------------------------------------------------------------------------------------
-
-
-@_njit
-def _pw(x, e):
-    if e == 2.5:
-        return x * x * math.sqrt(x)
-    if e == 1.5:
-        return x * math.sqrt(x)
-    if e == 3.0:
-        return x * x * x
-    if e == 2.0:
-        return x * x
-    return x ** e
-
-
-@_njit
-def _f_isom_d(lam, p):
-    """(E1) F_isom(lambda) and its derivative in lambda."""
-    if lam >= 1.0:
-        w, nu = p[DW_DES], p[NU_DES]
-    else:
-        w, nu = p[DW_ASC], p[NU_ASC]
-    x = (lam - 1.0) / w
-    ax = abs(x)
-    f = math.exp(-_pw(ax, nu))
-    if ax == 0.0:
-        return f, 0.0
-    return f, -f * nu * _pw(ax, nu) / ax * math.copysign(1.0, x) / w
-
-
-@_njit
-def _f_pee_d(l_ce, p):
-    """(E2) F_PEE(l_CE) and its derivative."""
-    x = l_ce - p[L_PEE0_ABS]
-    if x <= 0.0:
-        return 0.0, 0.0
-    f = p[K_PEE] * _pw(x, p[NU_PEE])
-    return f, p[NU_PEE] * f / x
-
-
-@_njit
-def _f_see_d(l_see, p):
-    """(E3) F_SEE(l_SEE) and its derivative."""
-    if l_see <= p[L_SEE0]:
-        return 0.0, 0.0
-    if l_see < p[L_SEENLL]:
-        x = l_see - p[L_SEE0]
-        f = p[K_SEENL] * _pw(x, p[NU_SEE])
-        return f, p[NU_SEE] * f / x
-    return p[DF_SEE0] + p[K_SEEL] * (l_see - p[L_SEENLL]), p[K_SEEL]
-
-
-@_njit
-def _hatze_d(gamma, lam, p):
-    """(spec 2.1) Hatze a(gamma, lambda) and its partial derivatives (d/dgamma, d/dlambda)."""
-    clamped = lam > HATZE_LAMBDA_MAX
-    lam = min(lam, HATZE_LAMBDA_MAX)
-    k = p[K_ACT]
-    rho = p[C_ETA] * (k - 1.0) * lam / (k - lam)
-    drho = 0.0 if clamped else p[C_ETA] * (k - 1.0) * k / ((k - lam) * (k - lam))
-    g = max(gamma, 0.0)
-    nu = p[NU_ACT]
-    y = _pw(rho * g, nu)
-    a = (p[Q0] + y) / (1.0 + y)
-    da_dy = (1.0 - p[Q0]) / ((1.0 + y) * (1.0 + y))
-    dy_dg = 0.0 if g == 0.0 else nu * y / g
-    dy_drho = 0.0 if rho == 0.0 else nu * y / rho
-    return a, da_dy * dy_dg, da_dy * dy_drho * drho
-
-
-@_njit
-def _static_h(l_ce, l_mtu, u, p):
-    """Static CE equation h = F_SEE - F_CE - F_PEE (spec 1.5) with dh/dl_CE, dh/dl_MTU, dh/du
-    and F_SEE, dF_SEE/dl_SEE."""
-    lo = p[L_CEOPT]
-    lam = l_ce / lo
-    fi, dfi = _f_isom_d(lam, p)
-    fp, dfp = _f_pee_d(l_ce, p)
-    fs, dfs = _f_see_d(l_mtu - l_ce, p)
-    a, da_g, da_l = _hatze_d(u, lam, p)
-    fm = p[F_MAX]
-    h = fs - fm * a * fi - fp
-    h_l = -dfs - fm * (da_l * fi + a * dfi) / lo - dfp
-    return h, h_l, dfs, -fm * da_g * fi, fs
-
-
-@_njit
-def _muscle_static(l_mtu, u, p, guess):
-    """Static CE length by safeguarded Newton on [0, l_MTU] from ``guess`` (Brent of
-    muscle.py without one) -> (l_CE, F, dF/dl_MTU, dF/du)."""
-    if not (guess > 0.0 and guess < l_mtu):
-        x = _static_l_ce(l_mtu, u, -1.0, p)
-    else:
-        a, b = 0.0, l_mtu  # h(a) > 0 > h(b)
-        x = guess
-        ok = False
-        for _ in range(60):
-            h, h_l, _, _, _ = _static_h(x, l_mtu, u, p)
-            if h > 0.0:
-                a = x
-            else:
-                b = x
-            if h_l < 0.0:
-                xn = x - h / h_l
-            else:
-                xn = -1.0
-            if not (a < xn < b):
-                xn = 0.5 * (a + b)
-            if abs(xn - x) <= 1e-15 + 1e-13 * x:
-                x = xn
-                ok = True
-                break
-            x = xn
-        if not ok:
-            x = _static_l_ce(l_mtu, u, -1.0, p)
-    h, h_l, h_m, h_u, fs = _static_h(x, l_mtu, u, p)
-    # implicit differentiation: dl_CE = -(h_m dl_MTU + h_u du) / h_l; F = F_SEE(l_MTU - l_CE)
-    dfs = h_m  # dF_SEE/dl_SEE (= dh/dl_MTU)
-    if h_l == 0.0:
-        return x, fs, 0.0, 0.0
-    dl_m = -h_m / h_l
-    dl_u = -h_u / h_l
-    return x, fs, dfs * (1.0 - dl_m), -dfs * dl_u
 
 
 # ---------------------------------------------------------------------------------------------
@@ -507,16 +357,17 @@ def _descent_step(K, R, max_step):
 @_njit
 def _new_work(n):
     """Work arrays of one solve: F, dF/dl, dF/du, l (n), J (n, 2), T (2) = -J^T F + T0, T0,
-    hand, R (2), hand Jacobian (2, 2), Kg, K (2, 2)."""
+    hand, R (2), hand Jacobian (2, 2), Kg, K (2, 2), and flags: [0] the arrays are those of the
+    posture the solve ended at, [1] Kg was computed there."""
     return (np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, 2)), np.zeros(2),
             np.zeros(2), np.zeros(2), np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2)),
-            np.zeros((2, 2)))
+            np.zeros((2, 2)), np.zeros(2, dtype=np.int64))
 
 
 @_njit
 def _eval_at(G, P, LM, u, q, lce, W):
     """Evaluate everything at q into W; returns the _evaluate status."""
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
     st = _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jh, R, True)
     t = _fixed_force_torque(J, T0, F)
     T[0], T[1] = t[0], t[1]
@@ -532,18 +383,24 @@ def _solve(G, P, LM, u, q, lce, have_kg, opts, W):
     is slow; the muscle part of K is exact at every iteration. On return W holds the state at
     q (and its Kg, K when converged)."""
     tol, h, max_step, max_iter = opts[0], opts[1], opts[2], int(opts[3])
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
     moved = 0.0
+    fl[0] = 0
+    fl[1] = 0
     for it in range(max_iter):
         st = _eval_at(G, P, LM, u, q, lce, W)
         if st != 0:
             return _NONPHYSICAL, it
+        fresh = False
         if not have_kg or moved > 0.05 or it >= 8:
             _geometric_stiffness(G, P, q, F, T, h, Kg)
             have_kg = True
+            fresh = True
             moved = 0.0
         _assemble(Kg, J, dFdl, LM, q, K)
         if abs(R[0]) < tol and abs(R[1]) < tol:
+            fl[0] = 1
+            fl[1] = 1 if fresh else 0
             return _CONVERGED, it
         dq0, dq1 = _descent_step(K, R, max_step)
         q[0] += dq0
@@ -567,7 +424,7 @@ def _continuation(G, P, LM, u0, u, q, lce, opts, cont, W):
         span = max(span, abs(u[j] - u0[j]))
     ds_max = min(ds_max, du_max / span) if span > 0.0 else 1.0
     ds_min = ds_max / 64.0
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
     us = u0.copy()
     st, its = _solve(G, P, LM, us, q, lce, False, opts, W)
     if st != _CONVERGED:
@@ -639,10 +496,14 @@ def _finish(G, P, LM, u, q, lce, opts, W, out_f, out_R, out_hand, out_K, out_dq,
             out_eng):
     """At a solution q: forces, residual, hand, stiffness and the IFT derivatives."""
     n = P.shape[0]
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K = W
-    st = _eval_at(G, P, LM, u, q, lce, W)
-    _geometric_stiffness(G, P, q, F, T, opts[1], Kg)
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
+    # the last solve already evaluated everything at q (and maybe Kg): do not repeat it
+    st = 0 if fl[0] == 1 else _eval_at(G, P, LM, u, q, lce, W)
+    if fl[1] != 1:
+        _geometric_stiffness(G, P, q, F, T, opts[1], Kg)
     _assemble(Kg, J, dFdl, LM, q, out_K)
+    fl[0] = 0
+    fl[1] = 0
     tl = np.zeros(2)
     _limit_torque(q, LM, tl, out_eng)
     for j in range(n):

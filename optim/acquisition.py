@@ -281,13 +281,47 @@ class ConstrainedMaxResult(NamedTuple):
     n_infeasible_ends: int  # SLSQP end points that violated g <= 0 (restored or dropped)
 
 
+_KERNEL: list = []  # [kernel or None], decided on first use
+
+
 def _slsqp_kernel() -> Callable | None:
-    """scipy's reverse-communication SLSQP step (scipy >= 1.16), or None if unavailable."""
-    try:
-        from scipy.optimize._slsqplib import slsqp
-    except ImportError:  # pragma: no cover - older or newer scipy: the sequential path
-        return None
-    return slsqp
+    """scipy's reverse-communication SLSQP step (scipy >= 1.16), or None if unavailable.
+
+    It is a private scipy routine, so on first use it is tried on a small problem with a known
+    answer (min (x0 - 0.3)^2 + (x1 - 0.6)^2 subject to x0 + x1 <= 0.5 in the unit square:
+    (0.1, 0.4)); if it is missing, its signature changed or the answer is wrong, the public
+    sequential path is used and a RuntimeWarning says so.
+    """
+    if not _KERNEL:
+        kernel = None
+        try:
+            from scipy.optimize._slsqplib import slsqp as kernel
+
+            target = np.array([0.3, 0.6])
+
+            def f(U: np.ndarray, order: int) -> tuple[np.ndarray, ...]:
+                r = U - target
+                val, grad = -(r**2).sum(axis=1), -2.0 * r
+                return (val,) if order == 0 else (val, grad)
+
+            def c(U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                return (U.sum(axis=1) - 0.5)[:, None], np.ones((U.shape[0], 1, 2))
+
+            x = _slsqp_lockstep(kernel, f, c, np.array([[0.9, 0.9], [0.0, 0.1]]), 50, 1e-12)[0]
+            if not np.allclose(x, [[0.1, 0.4], [0.1, 0.4]], atol=1e-6):
+                raise ValueError(f"probe ended at {x.tolist()}")
+        except Exception as exc:  # any failure means: do not use it
+            import warnings
+
+            warnings.warn(
+                f"optim: scipy's SLSQP kernel is unusable here ({type(exc).__name__}: {exc}); "
+                "constrained asks run their SLSQP solves one after another (slower)",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            kernel = None
+        _KERNEL.append(kernel)
+    return _KERNEL[0]
 
 
 def _finite_constraints(g: np.ndarray, dg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -306,24 +340,29 @@ def maximize_constrained(
     fun: Callable[[np.ndarray, int], tuple[np.ndarray, ...]],
     con: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     starts: np.ndarray,
-    polish: int = 6,
+    polish: int = 4,
     maxiter: int = 40,
     ftol: float = 1e-9,
     restore_steps: int = 30,
+    margin: float = 1e-8,
 ) -> ConstrainedMaxResult:
     """Maximise ``fun`` over [0, 1]^d subject to ``con(u) <= 0`` from feasible ``starts``.
 
     ``fun(U, order)`` is vectorised like the UCB (order 0: values (m,); 1: values and gradients
-    (m, d)); ``con(U)`` returns g (m, k) and the Jacobians (m, k, d).  Every start must be
-    feasible (the caller's sampler guarantees it).  Method:
+    (m, d); 2: also Hessians (m, d, d), used once for scaling); ``con(U)`` returns g (m, k) and
+    the Jacobians (m, k, d).  Every start must be feasible (the caller's sampler guarantees it).
+    Method:
 
     1. the acquisition at all starts, one batched call;
     2. the ``polish`` best starts are polished by SLSQP (scipy's, analytic gradients and
        constraint Jacobians, box bounds), all of them in lockstep: each round is one batched
-       acquisition call and one batched constraint call for every start that needs a new point;
-    3. an end point with some g > 0 (SLSQP meets constraints only to its tolerance) is pulled
-       back by bisection on the segment from its (feasible) start, ``restore_steps`` halvings,
-       keeping the feasible side;
+       acquisition call and one batched constraint call for every start that needs a new point.
+       SLSQP sees the objective divided by its typical curvature at those starts and each
+       constraint divided by the median norm of its gradient there (scale-free tolerances);
+    3. an end point with some g > 0 (SLSQP meets constraints only to its tolerance, and is
+       given them tightened by ``margin``, a distance in u) is restored (:func:`_restore`):
+       Gauss-Newton steps onto the violated constraints, else bisection on the segment from its
+       (feasible) start, ``restore_steps`` halvings, keeping the feasible side;
     4. the result is the best, by acquisition value, of the feasible end points and *all*
        starts, so it is always feasible and never worse than the best start.
     """
@@ -345,23 +384,35 @@ def maximize_constrained(
     def scaled(U: np.ndarray, o: int) -> tuple[np.ndarray, ...]:
         return tuple(np.asarray(v, dtype=float) / scale for v in fun(U, o))
 
+    # each constraint in units of distance (in u): divided by the median norm of its gradient at
+    # the polished starts, so SLSQP's absolute tolerances mean the same whatever units g has
+    dg0 = _finite_constraints(*con(starts[order]))[1]
+    cscale = np.median(np.linalg.norm(dg0, axis=2), axis=0)
+    cscale = np.where(np.isfinite(cscale) & (cscale > 0.0), cscale, 1.0)
+
+    def con_scaled(U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # tightened by `margin` (a distance in u): SLSQP meets an active constraint only to its
+        # tolerance, and a point a hair outside is not feasible
+        g, dg = _finite_constraints(*con(U))
+        return g / cscale + margin, dg / cscale[:, None]
+
     kernel = _slsqp_kernel()
     if kernel is not None:
-        ends, end_vals, rounds, n_evals = _slsqp_lockstep(
-            kernel, scaled, con, starts[order], maxiter, ftol
+        ends, rounds, n_evals = _slsqp_lockstep(
+            kernel, scaled, con_scaled, starts[order], maxiter, ftol
         )
     else:  # scipy without the kernel (tested by disabling it)
-        ends, end_vals, rounds, n_evals = _slsqp_sequential(
-            scaled, con, starts[order], maxiter, ftol
+        ends, rounds, n_evals = _slsqp_sequential(
+            scaled, con_scaled, starts[order], maxiter, ftol
         )
-    end_vals = end_vals * scale
+    end_vals = np.asarray(fun(ends, 0), dtype=float)
     g = con(ends)[0]
     ok = np.all(g <= 0.0, axis=1)
     n_bad = int((~ok).sum())
     source = np.array(["polished"] * ends.shape[0], dtype=object)
     if n_bad and restore_steps > 0:
         bad = np.flatnonzero(~ok)
-        pulled = _pull_back(con, starts[order][bad], ends[bad], restore_steps)
+        pulled = _restore(con, starts[order][bad], ends[bad], restore_steps)
         ends[bad] = pulled
         end_vals[bad] = np.asarray(fun(pulled, 0), dtype=float)
         ok[bad] = True  # the bisection keeps the feasible side of every segment
@@ -370,6 +421,34 @@ def maximize_constrained(
         if end_vals[i] > best[0]:
             best = (float(end_vals[i]), ends[i].copy(), str(source[i]))
     return ConstrainedMaxResult(best[1], best[0], best[2], int(order.size), rounds, n_evals, n_bad)
+
+
+def _restore(con: Callable, inside: np.ndarray, outside: np.ndarray, steps: int) -> np.ndarray:
+    """Feasible points next to the infeasible ``outside`` rows (``inside``: their feasible starts).
+
+    First up to three Gauss-Newton steps on the violated constraints, each aiming a distance
+    1e-9, 1e-7, 1e-5 (in u) inside, kept where they end feasible (SLSQP's ends are typically out
+    by ~1e-12, so one step suffices and moves ~1e-9); the rows still infeasible get the bisection
+    of :func:`_pull_back` towards their start.
+    """
+    x = outside.copy()
+    todo = np.arange(x.shape[0])
+    for depth in (1e-9, 1e-7, 1e-5):
+        g, dg = _finite_constraints(*con(x[todo]))
+        viol = g > 0.0
+        norm2 = np.einsum("mkd,mkd->mk", dg, dg)
+        norm = np.sqrt(norm2)
+        # the violated constraints' Newton corrections, summed (few constraints are active)
+        step = np.where(viol & (norm2 > 0.0), (g + depth * norm) / np.where(norm2 > 0, norm2, 1.0),
+                        0.0)
+        trial = np.clip(x[todo] - np.einsum("mk,mkd->md", step, dg), 0.0, 1.0)
+        ok = np.all(con(trial)[0] <= 0.0, axis=1)
+        x[todo[ok]] = trial[ok]
+        todo = todo[~ok]
+        if todo.size == 0:
+            return x
+    x[todo] = _pull_back(con, inside[todo], outside[todo], steps)
+    return x
 
 
 def _pull_back(con: Callable, inside: np.ndarray, outside: np.ndarray, steps: int) -> np.ndarray:
@@ -396,7 +475,7 @@ def _slsqp_lockstep(
     x0: np.ndarray,
     maxiter: int,
     ftol: float,
-) -> tuple[np.ndarray, np.ndarray, int, int]:
+) -> tuple[np.ndarray, int, int]:
     """SLSQP from every row of x0, advanced together by scipy's reverse-communication kernel.
 
     Each instance follows exactly the protocol of ``scipy.optimize.minimize(method="SLSQP")``:
@@ -467,13 +546,12 @@ def _slsqp_lockstep(
                     r["f"], r["d"] = float(-a[j]), -g[j].copy()
                 else:
                     r["grad"], r["C"] = -da[j].copy(), np.asfortranarray(-dg[j])
-    ends = np.clip(np.array([r["x"] for r in runs]), 0.0, 1.0)
-    return ends, np.asarray(fun(ends, 0), dtype=float), rounds, n_evals
+    return np.clip(np.array([r["x"] for r in runs]), 0.0, 1.0), rounds, n_evals
 
 
 def _slsqp_sequential(
     fun: Callable, con: Callable, x0: np.ndarray, maxiter: int, ftol: float
-) -> tuple[np.ndarray, np.ndarray, int, int]:
+) -> tuple[np.ndarray, int, int]:
     """The same solves one after another through the public ``scipy.optimize.minimize``."""
     from scipy.optimize import minimize
 
@@ -493,4 +571,4 @@ def _slsqp_sequential(
                        constraints=[cons], options={"maxiter": maxiter, "ftol": ftol})
         ends[i] = np.clip(res.x, 0.0, 1.0)
         n_evals += int(res.nfev)
-    return ends, np.asarray(fun(ends, 0), dtype=float), 0, n_evals
+    return ends, 0, n_evals

@@ -7,9 +7,10 @@ or the read raises ``RecordingError`` naming the file - and it names the damaged
 intact prefix or refuse with a message (no traceback, the file left as it was).
 
 Only public interfaces: ``RunWriter`` (through ``run_experiment``), ``read_run(path)``,
-``run.episodes``, ``run.trajectory(i)`` and the command lines. Tests that fail with the reader
-of ``arm26/recording.py`` at the time of writing are marked xfail (strict=False); the new
-recording package (issue 13) is expected to make them pass.
+``run.episodes``, ``run.trajectory(i)`` and the command lines. The old reader
+(``arm26/recording.py``) named the damaged chunk's byte offset, not the episode; the recording
+package of issue 13 names it. Still xfail (strict=False): replay --verify going on with the
+intact episodes after a damaged one.
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ from _faultkit import env
 
 from arm26.recording import RecordingError, RunWriter, read_run
 
-NAMES_EPISODE = pytest.mark.xfail(
-    strict=False, reason="the reader of arm26/recording.py names the damaged chunk's byte "
-    "offset, not the episode (issue 13's reader should name it)")
+REPLAY_GOES_ON = pytest.mark.xfail(
+    strict=False, reason="python -m arm26.replay --verify stops at the first damaged episode "
+    "(it names it) instead of going on with the intact ones after it")
 
 
 @pytest.fixture(scope="module")
@@ -133,7 +134,6 @@ def test_intact_episodes_of_a_damaged_file_still_read(recorded, tmp_path):
         assert _same(traj, recorded["trajs"][i]), i
 
 
-@NAMES_EPISODE
 @pytest.mark.parametrize("kind", ["flip", "zero"])
 def test_the_damaged_episode_is_named(recorded, tmp_path, kind):
     path = _damaged(recorded, tmp_path, [(kind, _middle_of(recorded, 4))])
@@ -141,7 +141,6 @@ def test_the_damaged_episode_is_named(recorded, tmp_path, kind):
         _read_all(path)
 
 
-@NAMES_EPISODE
 def test_every_damaged_episode_is_named(recorded, tmp_path):
     path = _damaged(recorded, tmp_path, [("flip", _middle_of(recorded, 2)),
                                          ("zero", _middle_of(recorded, 6))])
@@ -160,12 +159,14 @@ def test_replay_verify_of_a_damaged_file_refuses_with_a_message(recorded, tmp_pa
     proc = _cli("arm26.replay", str(path), "--verify")
     assert proc.returncode != 0
     assert "Traceback" not in proc.stderr and path.name in proc.stderr
-    assert "error:" in proc.stderr
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("episode")]
-    assert len(lines) <= 4 and all(ln.endswith("ok") for ln in lines)   # the intact prefix
+    assert "error:" in proc.stderr or "FAILED" in proc.stdout
+    # every episode it reports on is either intact and "ok", or the damaged one (never "ok")
+    for ln in proc.stdout.splitlines():
+        if ln.startswith("episode"):
+            assert ln.endswith("ok") != ln.startswith("episode     4"), ln
 
 
-@NAMES_EPISODE
+@REPLAY_GOES_ON
 def test_replay_verify_names_the_damaged_episode_and_checks_the_rest(recorded, tmp_path):
     path = _damaged(recorded, tmp_path, [("flip", _middle_of(recorded, 4))])
     proc = _cli("arm26.replay", str(path), "--verify")

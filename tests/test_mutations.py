@@ -255,3 +255,15 @@ def test_failure_penalty_is_the_documented_one(default_model, tmp_path, monkeypa
     assert J[0] == 1.0
     worst, best = J[1:3].max(), J[1:3].min()
     assert J[3] == worst + 0.1 * max(worst - best, abs(worst), 1e-6)
+
+
+def test_default_start_posture_without_a_keyframe():
+    """docs/model.md: without a keyframe 'start' the arm starts at shoulder 0, elbow pi/2."""
+    import re
+
+    from arm26.model import default_model_path, load_model_from_string
+
+    xml = re.sub(r"\s*<keyframe>.*?</keyframe>", "", default_model_path().read_text(),
+                 flags=re.S)
+    model = load_model_from_string(xml)
+    np.testing.assert_array_equal(model.start_qpos, [0.0, np.pi / 2])

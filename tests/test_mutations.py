@@ -198,3 +198,72 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     assert main(["--resume", str(mcap), "--iters", "4", "--quiet", "--no-figures"]) == 0
     run = read_run(mcap)
     assert len(run) == 5 and run.config["iters"] == 4
+
+
+def test_settle_time_is_the_start_of_the_final_hold(default_model):
+    """PAPER.md's rest: the settle time is the first sample of the last run of samples below
+    settle_speed, which lasts settle_hold (10 samples of 2 ms) and ends the episode."""
+    tr = arm26.simulate(default_model, GENTLE_U, time_cap=2.0)
+    assert tr.status == "ok"
+    hold = 10
+    speed = tr.hand_speed
+    assert np.all(speed[-hold:] < 1e-4) and speed[-hold - 1] >= 1e-4
+    assert tr.settle_time == tr.t[-hold]
+
+
+#: Accepted and rejected steps of two movements at the default settings (rtol 1e-6, 5 ms max
+#: step; docs/simulation.md). Integer counts; a tolerance of 3 % absorbs an accept/reject flip
+#: that a last-bit difference of another CPU's libm could cause, and nothing more: a changed
+#: safety factor, growth limit or error scale moves them by 10 % or more.
+STEP_COUNTS = {"gentle": (426, 68), "strong": (482, 9)}
+
+
+@pytest.mark.parametrize("name,u", [("gentle", GENTLE_U),
+                                    ("strong", [0.6, 0.1, 0.05, 0.4, 0.3, 0.2])])
+def test_step_counts_of_the_step_size_control(default_model, name, u):
+    tr = arm26.simulate(default_model, u, time_cap=2.0)
+    steps, rejected = STEP_COUNTS[name]
+    assert abs(tr.meta["steps"] - steps) <= 0.03 * steps, tr.meta
+    assert abs(tr.meta["rejected_steps"] - rejected) <= max(2, 0.1 * rejected), tr.meta
+
+
+def test_failure_penalty_is_the_documented_one(default_model, tmp_path, monkeypatch):
+    """docs/run.md: worst + 0.1 * max(worst - best, |worst|, 1e-6) over the valid episodes
+    before it, 1.0 before there is any - with the numbers written out, not the module's own
+    constants (a test that used PENALTY_MARGIN could not catch a changed margin)."""
+    import dataclasses
+
+    from arm26 import experiment
+
+    real = experiment._simulate
+    calls = [0]
+
+    def failing(model, U, duration, sim):
+        out = []
+        for tr in real(model, U, duration, sim):
+            calls[0] += 1
+            if calls[0] in (1, 4):
+                tr = dataclasses.replace(tr, status="failed:nonfinite",
+                                         hand=np.full_like(tr.hand, np.nan))
+            out.append(tr)
+        return out
+
+    monkeypatch.setattr(experiment, "_simulate", failing)
+    res = run_experiment(default_model, cost="je", iters=3, n_init=3, duration=0.3,
+                         constraint="penalty", out_dir=tmp_path, fsync=False)
+    J = res.J
+    assert J[0] == 1.0
+    worst, best = J[1:3].max(), J[1:3].min()
+    assert J[3] == worst + 0.1 * max(worst - best, abs(worst), 1e-6)
+
+
+def test_default_start_posture_without_a_keyframe():
+    """docs/model.md: without a keyframe 'start' the arm starts at shoulder 0, elbow pi/2."""
+    import re
+
+    from arm26.model import default_model_path, load_model_from_string
+
+    xml = re.sub(r"\s*<keyframe>.*?</keyframe>", "", default_model_path().read_text(),
+                 flags=re.S)
+    model = load_model_from_string(xml)
+    np.testing.assert_array_equal(model.start_qpos, [0.0, np.pi / 2])

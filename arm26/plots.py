@@ -185,8 +185,8 @@ def stimulations(u: Sequence[float], muscle_names: Sequence[str], ax: Axes | Non
 
 def best_so_far(curves: Mapping[str, Sequence[float]] | Sequence[Sequence[float]] | np.ndarray,
                 ax: Axes | None = None, title: str | None = None, log: bool = True,
-                n_init: int | None = None) -> Figure:
-    """Best-so-far J_total over episodes (Fig. 7).
+                n_init: int | None = None, label: str = "J_total") -> Figure:
+    """Best-so-far J_total (or ``label``: J_opt in a task-mode run) over episodes (Fig. 7).
 
     ``curves``: one curve (a 1-D array), several (a sequence or a 2-D array: one per row, the
     mean +- standard deviation is drawn when all have the same length and there are several), or
@@ -214,7 +214,7 @@ def best_so_far(curves: Mapping[str, Sequence[float]] | Sequence[Sequence[float]
     if log and all(np.all(c[np.isfinite(c)] > 0) for _, c in items):
         ax.set_yscale("log")
     ax.set_xlabel("episode")
-    ax.set_ylabel("best J_total so far")
+    ax.set_ylabel(f"best {label} so far")
     ax.set_title(title or "best so far")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)

@@ -419,6 +419,8 @@ def _figures(result, stem: Path) -> dict[str, str]:
     trajs = [t for _, _, t in result.top]
     labels = [f"#{k + 1}: episode {i}, J = {j:.4g}" for k, (i, j, _) in enumerate(result.top)]
     name = f"{result.cost}, {result.config['optimizer']}, seed {result.config['seed']}"
+    task_mode = (result.config.get("constraint") or {}).get("mode") == "task"
+    label = "J_opt" if task_mode else "J_total"
     figs = {
         "paths": plots.hand_paths(trajs, result.task, result.model, labels=labels,
                                   title=f"{len(trajs)} best hand paths ({name})"),
@@ -430,7 +432,7 @@ def _figures(result, stem: Path) -> dict[str, str]:
         "best_so_far": plots.best_so_far(
             {f"{name}": result.best_so_far},
             n_init=result.config["n_init"] if result.config["optimizer"] == "bo" else None,
-            title=f"best J_total so far ({name})"),
+            title=f"best {label} so far ({name})", label=label),
     }
     return {k: str(plots.save(fig, f"{stem}_{k}.png")) for k, fig in figs.items()}
 

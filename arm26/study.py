@@ -468,7 +468,7 @@ def make_report(settings: Settings, out: str | Path, results: Mapping[str, RunRe
                         for s in range(settings.repeats)])
     curves[~np.isfinite(curves)] = np.nan  # task mode: no evaluation fulfilled the task yet
     figs["fig7_convergence.png"] = plots.best_so_far(
-        curves, n_init=settings.n_init,
+        curves, n_init=settings.n_init, label=ylabel,
         title=f"best {ylabel} so far, {settings.repeats} BO runs of je")
     table = measures_table(results, reference)
     ref_stats = summarize(reference) if reference else None

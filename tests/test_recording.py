@@ -247,8 +247,14 @@ def test_schemas_are_valid_json_schemas(model):
     props = schemas.EPISODE_SCHEMA["properties"]
     assert {k: props[k]["type"] for k in ("rest_gap", "rest_x", "rest_z", "feasible")} == {
         "rest_gap": "number", "rest_x": "number", "rest_z": "number", "feasible": "boolean"}
+    for k in ("y", "J_eq7", "rest_miss", "miss"):
+        assert props[k]["type"] == "number"
+    assert props["missed"]["type"] == props["rest_ok"]["type"] == "boolean"
     config = schemas.RUN_SCHEMA["properties"]["config"]["properties"]
-    assert config["constraint"]["type"] == "string" and config["tol"]["type"] == "number"
+    constraint = config["constraint"]
+    assert constraint["type"] == "object"
+    assert constraint["properties"]["mode"]["type"] == "string"
+    assert constraint["properties"]["tol"]["type"] == "number"
     # Foxglove's published schemas, verbatim: SceneEntity requires every primitive list
     entity = schemas.foxglove_schema("SceneUpdate")["properties"]["entities"]["items"]
     assert {"metadata", "arrows", "models", "texts"} <= set(entity["required"])

@@ -4,9 +4,9 @@
                                       [--study DIR] [--json OUT.json] [--markdown OUT.md]
 
 For each cost, CMA-ES (the ``cma`` package, dev extra) with IPOP restarts searches
-z in [0, 1]^6; each z is mapped onto the feasible set of the point-to-manifold task
-(``FeasibleSet.project``: the nearest stimulation whose rest hand is on the bar, checked by the
-rest-posture map), simulated with the run's settings, and scored by J_opt if the movement came
+z in [0, 1]^6; a z whose rest hand is within the task's band is taken as it is, any other one
+is mapped onto the band's centre (``FeasibleSet.project``: a nearby stimulation whose rest hand
+is on the bar, checked by the rest-posture map); it is simulated with the run's settings, and scored by J_opt if the movement came
 to rest where its rest posture was checked (within the task tolerance), else by a penalty
 (worst J seen + 10 % of the range). At least ``--evals`` simulations per cost. The best J_opt
 is compared with the best J of the task-mode study's BO run (``--study DIR``: its
@@ -52,12 +52,16 @@ class Objective:
 
     def __call__(self, z) -> float:
         z = np.clip(np.asarray(z, dtype=float), 0.0, 1.0)
-        p = self.fs.project(z)
-        if not p.success:
-            return self.penalty()
-        traj = arm26.simulate(self.model, p.u)
+        if self.fs.feasible(z[None])[0]:  # inside the band already: the point itself
+            u = z
+        else:  # else onto the band's centre (a point of the band, reachable from anywhere)
+            p = self.fs.project(z)
+            if not p.success:
+                return self.penalty()
+            u = p.u
+        traj = arm26.simulate(self.model, u)
         self.n_sim += 1
-        rest = rest_postures(self.model, p.u[None])
+        rest = rest_postures(self.model, u[None])
         gap = float(np.linalg.norm(traj.hand[-1] - rest.hand[0]))
         if traj.status.startswith("failed") or gap > self.tol:
             return self.penalty()
@@ -65,7 +69,7 @@ class Objective:
         self.hi, self.lo = max(self.hi, J), min(self.lo, J)
         self.history.append(J)
         if J < self.best[0]:
-            self.best = (J, p.u.copy())
+            self.best = (J, u.copy())
         return J
 
 

@@ -6,11 +6,12 @@
 For each cost, CMA-ES (the ``cma`` package, dev extra) with IPOP restarts searches
 z in [0, 1]^6; a z whose rest hand is within the task's band is taken as it is, any other one
 is mapped onto the band's centre (``FeasibleSet.project``: a nearby stimulation whose rest hand
-is on the bar, checked by the rest-posture map); it is simulated with the run's settings, and scored by J_opt if the movement came
-to rest where its rest posture was checked (within the task tolerance), else by a penalty
-(worst J seen + 10 % of the range). At least ``--evals`` simulations per cost. The best J_opt
-is compared with the best J of the task-mode study's BO run (``--study DIR``: its
-``runs/manifold_<cost>_bo_seed0.mcap``). docs/optim.md has the table.
+is on the bar, checked by the rest-posture map); it is simulated with the run's settings, and
+scored by J_opt if the movement came to rest where its rest posture was checked (within the
+task tolerance), else by a penalty (worst J seen + 10 % of the range). At least ``--evals``
+simulations per cost. The best J_opt is compared with the best J of the task-mode study's BO
+run (``--study DIR``: its ``runs/manifold_<cost>_bo_seed0.mcap``). docs/optim.md has the
+table.
 """
 
 from __future__ import annotations

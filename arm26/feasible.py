@@ -103,19 +103,17 @@ class FeasibleSet:
     # -- the miss and its gradient -------------------------------------------------------------
 
     def _miss(self, R: RestPostures) -> tuple[np.ndarray, np.ndarray]:
+        return self._miss_from_hands(R.hand, R.dhand_du, R.ok)
+
+    def _miss_from_hands(self, hand, dhand, ok) -> tuple[np.ndarray, np.ndarray]:
         """Signed miss c (m, k) and dc/du (m, k, n); NaN where the rest posture is not ok."""
         if self.kind == "bar":
-            c = R.hand[:, :1] - self.target
-            dc = R.dhand_du[:, :1, :]
+            c = hand[:, :1] - self.target
+            dc = dhand[:, :1, :]
         else:
-            c = R.hand - self.target
-            dc = R.dhand_du
-        bad = ~R.ok
-        c = c.copy()
-        dc = dc.copy()
-        c[bad] = np.nan
-        dc[bad] = np.nan
-        return c, dc
+            c = hand - self.target
+            dc = dhand
+        return (np.where(ok[:, None], c, np.nan), np.where(ok[:, None, None], dc, np.nan))
 
     def miss(self, U, q_init=None) -> np.ndarray:
         """The rest hand's miss per stimulation (bar: signed x_rest - x*; point: distance) [m];
@@ -139,14 +137,7 @@ class FeasibleSet:
         return self._constraint_from_hands(R.hand, R.dhand_du, R.ok)
 
     def _constraint_from_hands(self, hand, dhand, ok) -> tuple[np.ndarray, np.ndarray]:
-        if self.kind == "bar":
-            c = hand[:, :1] - self.target
-            dc = dhand[:, :1, :]
-        else:
-            c = hand - self.target
-            dc = dhand
-        c = np.where(ok[:, None], c, np.nan)
-        dc = np.where(ok[:, None, None], dc, np.nan)
+        c, dc = self._miss_from_hands(hand, dhand, ok)
         if self.kind == "bar":
             g = np.concatenate([c - self.tol, -c - self.tol], axis=1)
             dg = np.concatenate([dc, -dc], axis=1)

@@ -661,9 +661,6 @@ class _Solver:
                   self.bias, d.qfrc_passive, d.site_xpos, int(model.hand_site_id), self.jacp,
                   self.jacr)
 
-    def handles(self) -> tuple:
-        return self.G
-
 
 _SOLVERS: dict[str, _Solver] = {}
 
@@ -813,7 +810,7 @@ def rest_postures(model: ArmModel, U, *, q_init=None, options: RestOptions | Non
                DQ=np.zeros((m_rows, 2, n)), DH=np.zeros((m_rows, 2, n)),
                ENG=np.zeros((m_rows, 2), dtype=np.int64), STATUS=np.zeros(m_rows, np.int64),
                FOLDS=np.zeros(m_rows, np.int64), ITER=np.zeros(m_rows, np.int64))
-    _batch(*s.handles(), s.P, s.LM, U, s.u0, s.q_start, s.lce_start, Q_init, mode, o, c,
+    _batch(*s.G, s.P, s.LM, U, s.u0, s.q_start, s.lce_start, Q_init, mode, o, c,
            *out.values())
     K = out["KS"]  # symmetric 2 x 2: eigenvalues in closed form
     mean = 0.5 * (K[:, 0, 0] + K[:, 1, 1])

@@ -408,17 +408,15 @@ def _rest_fields(traj: Trajectory, rest, task: Task) -> dict:
     if traj.n:
         end = np.asarray(traj.hand[-1], dtype=float)
         out["rest_gap"] = float(np.linalg.norm(end - rest.hand))
-        if isinstance(task, PointToManifold):
-            out["miss"] = float(end[0] - task.bar_x)
-        else:
-            out["miss"] = float(np.linalg.norm(end - np.asarray(task.target)))
+        out["miss"] = _task_miss(end, task)
     return out
 
 
-def _rest_miss(rest, task: Task) -> float:
+def _task_miss(hand: np.ndarray, task: Task) -> float:
+    """A hand position's miss of the task: bar, signed x - x*; point, the distance [m]."""
     if isinstance(task, PointToManifold):
-        return float(rest.hand[0] - task.bar_x)
-    return float(np.linalg.norm(rest.hand - np.asarray(task.target)))
+        return float(hand[0] - task.bar_x)
+    return float(np.linalg.norm(np.asarray(hand) - np.asarray(task.target)))
 
 
 def _evaluate(key: str, traj: Trajectory, task: Task, config: dict, st: _State,
@@ -442,7 +440,7 @@ def _evaluate(key: str, traj: Trajectory, task: Task, config: dict, st: _State,
             out["J_eq7"] = float(terms["J_total"])
     if mode == "task":
         tol = config["constraint"]["tol"]
-        out["rest_miss"] = _rest_miss(rest, task)
+        out["rest_miss"] = _task_miss(rest.hand, task)
         out["feasible"] = bool(rest.ok and abs(out["rest_miss"]) <= tol)
         # the constraint was checked on the rest posture: an episode that did not arrive there
         # (another basin, or still creeping more than tol away at the time cap) missed anyway

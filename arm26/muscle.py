@@ -493,30 +493,44 @@ def _muscle_static(l_mtu, u, p, guess):
         guess = l_mtu - 1.02 * p[L_SEE0]
     if not (guess > 0.0 and guess < l_mtu):
         x = _static_l_ce(l_mtu, u, -1.0, p)
+        h, h_l, h_m, h_u, fs = _static_h(x, l_mtu, u, p)
     else:
         a, b = 0.0, l_mtu  # h(a) > 0 > h(b)
         x = guess
         ok = False
         for _ in range(60):
-            h, h_l, _, _, _ = _static_h(x, l_mtu, u, p)
+            h, h_l, h_m, h_u, fs = _static_h(x, l_mtu, u, p)
             if h > 0.0:
                 a = x
             else:
                 b = x
             if h_l < 0.0:
                 xn = x - h / h_l
+                # converged: the Newton step is below the tolerance (tested before the bracket,
+                # which a step below an ulp of x does not leave: x + step == x == a or b)
+                if abs(xn - x) <= 1e-15 + 1e-13 * x:
+                    ok = True
+                    break
             else:
                 xn = -1.0
             if not (a < xn < b):
                 xn = 0.5 * (a + b)
-            if abs(xn - x) <= 1e-15 + 1e-13 * x:
-                x = xn
-                ok = True
-                break
+                if abs(xn - x) <= 1e-15 + 1e-13 * x:  # the bracket closed in on the root
+                    x = xn
+                    h, h_l, h_m, h_u, fs = _static_h(x, l_mtu, u, p)
+                    xn = x
+                    ok = True
+                    break
             x = xn
-        if not ok:
+        if ok:
+            # the root xn, its force to second order from the evaluation at x (l_SEE =
+            # l_MTU - l_CE, so dF/dl_CE = -h_m) and the derivatives at x (a relative change of
+            # the order of the step, below 1e-13): no further evaluation at xn
+            fs = fs - h_m * (xn - x)
+            x = xn
+        else:
             x = _static_l_ce(l_mtu, u, -1.0, p)
-    h, h_l, h_m, h_u, fs = _static_h(x, l_mtu, u, p)
+            h, h_l, h_m, h_u, fs = _static_h(x, l_mtu, u, p)
     # implicit differentiation: dl_CE = -(h_m dl_MTU + h_u du) / h_l; F = F_SEE(l_MTU - l_CE)
     dfs = h_m  # dF_SEE/dl_SEE (= dh/dl_MTU)
     if h_l == 0.0:

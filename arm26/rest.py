@@ -49,6 +49,7 @@ import numpy as np
 from llvmlite import ir as llvm_ir
 from numba.extending import intrinsic
 
+from . import _geometry as _geom
 from . import _mjc
 from .equilibrium import relaxed_start
 from .model import ArmModel
@@ -173,52 +174,59 @@ def _impedance(r, L):
 
 
 @_njit
-def _limit_one(r, L):
-    """Force (>= 0) of one limit row at distance r - margin < 0, at zero velocity/accel."""
-    imp = _impedance(r, L)
-    return -L[_LM_K] * imp * imp * r / ((1.0 - imp) * L[_LM_W])
+def _limit_one(r, LM, j):
+    """Force (>= 0) of one limit row of joint j at distance r - margin < 0, at zero
+    velocity/accel."""
+    imp = _impedance(r, LM[j])
+    return -LM[j, _LM_K] * imp * imp * r / ((1.0 - imp) * LM[j, _LM_W])
+
+
+@_njit
+def _limit_joint(x, LM, j):
+    """Joint-limit torque at rest of joint j at angle x, and -1 (lower limit engaged), +1
+    (upper) or 0 (free)."""
+    tau = 0.0
+    engaged = 0
+    if LM[j, _LM_ON] == 0.0:
+        return tau, engaged
+    r = x - LM[j, _LM_LO] - LM[j, _LM_MARGIN]
+    if r < 0.0:
+        tau += _limit_one(r, LM, j)
+        engaged = -1
+    r = LM[j, _LM_HI] - x - LM[j, _LM_MARGIN]
+    if r < 0.0:
+        tau -= _limit_one(r, LM, j)
+        engaged = 1
+    return tau, engaged
 
 
 @_njit
 def _limit_torque(q, LM, tau, engaged):
     """Joint-limit torque at rest per joint; engaged[j] = -1 lower, +1 upper, 0 free."""
     for j in range(q.shape[0]):
-        tau[j] = 0.0
-        engaged[j] = 0
-        L = LM[j]
-        if L[_LM_ON] == 0.0:
-            continue
-        r = q[j] - L[_LM_LO] - L[_LM_MARGIN]
-        if r < 0.0:
-            tau[j] += _limit_one(r, L)
-            engaged[j] = -1
-        r = L[_LM_HI] - q[j] - L[_LM_MARGIN]
-        if r < 0.0:
-            tau[j] -= _limit_one(r, L)
-            engaged[j] = 1
+        tau[j], engaged[j] = _limit_joint(q[j], LM, j)
 
 
 @_njit
-def _limit_stiffness(q, LM, h, out):
-    """-d tau_limit / dq (diagonal) by central differences of the scalar limit law."""
-    tp = np.zeros(q.shape[0])
-    tm = np.zeros(q.shape[0])
-    eng = np.zeros(q.shape[0], dtype=np.int64)
-    qq = q.copy()
-    for j in range(q.shape[0]):
-        qq[j] = q[j] + h
-        _limit_torque(qq, LM, tp, eng)
-        qq[j] = q[j] - h
-        _limit_torque(qq, LM, tm, eng)
-        qq[j] = q[j]
-        out[j] = -(tp[j] - tm[j]) / (2.0 * h)
+def _limit_stiffness(x, LM, j, h):
+    """-d tau_limit / dq of joint j at angle x by central differences of the scalar limit law
+    (the limit torque of a joint depends on its own angle only)."""
+    tp, _ = _limit_joint(x + h, LM, j)
+    tm, _ = _limit_joint(x - h, LM, j)
+    return -(tp - tm) / (2.0 * h)
 
 
 @_njit
-def _geometry(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, q, qpos, ten_len, ten_j, jidx,
-              tid, bias, passive, site_xpos, hand_id, jacp, jacr, l, J, T0, hand, jhand, want):
-    """MuJoCo's position stages at rest at q: muscle tendon lengths l and Jacobian J = dl/dq
-    (n, 2), T0 = -G + tau_passive, the hand (x, z) and, if want, its Jacobian (2, 2)."""
+def _geometry(G, q, l, J, T0, hand, jhand, want):
+    """The position stages at rest at q: muscle tendon lengths l and Jacobian J = dl/dq
+    (n, 2), T0 = -G + tau_passive, the hand (x, z) and, if want, its Jacobian (2, 2); by the
+    compiled statics of arm26._geometry where they cover the model, else by MuJoCo's own
+    functions."""
+    if G[19]:
+        _geom.statics(G[20], G[21], G[22], q, l, J, T0, hand, jhand, want)
+        return
+    (mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid, bias,
+     passive, site_xpos, hand_id, jacp, jacr) = G[:19]
     for i in range(2):
         qpos[i] = q[i]
     _call2(f_kin, mp, dp)
@@ -248,25 +256,20 @@ def _geometry(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, q, qpos, ten_len
 
 @_njit
 def _fixed_force_torque(J, T0, F):
-    """-J^T F + T0 (muscle torque at fixed forces plus gravity and springs)."""
-    out = np.empty(2)
-    for i in range(2):
-        acc = T0[i]
-        for j in range(F.shape[0]):
-            acc -= J[j, i] * F[j]
-        out[i] = acc
-    return out
+    """-J^T F + T0 (muscle torque at fixed forces plus gravity and springs), as two scalars."""
+    t0 = T0[0]
+    t1 = T0[1]
+    for j in range(F.shape[0]):
+        t0 -= J[j, 0] * F[j]
+        t1 -= J[j, 1] * F[j]
+    return t0, t1
 
 
 @_njit
 def _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jhand, R, want_jac):
     """Residual R(q, u) at q; updates the muscle states (lce warm start) in place.
     Returns status: 0 ok, 2 non-physical (a CE length outside (0, l_MTU) or lambda > 2.5)."""
-    (mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid, bias,
-     passive, site_xpos, hand_id, jacp, jacr) = G
-    _geometry(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, q, qpos, ten_len, ten_j, jidx,
-              tid, bias, passive, site_xpos, hand_id, jacp, jacr, l, J, T0, hand, jhand,
-              want_jac)
+    _geometry(G, q, l, J, T0, hand, jhand, want_jac)
     status = 0
     for j in range(P.shape[0]):
         p = P[j]
@@ -274,38 +277,26 @@ def _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jhand, R, want
         lce[j], F[j], dFdl[j], dFdu[j] = x, f, d_l, d_u
         if not (math.isfinite(x) and 0.0 < x < l[j] and x / p[L_CEOPT] <= HATZE_LAMBDA_MAX):
             status = _NONPHYSICAL
-    tl = np.zeros(2)
-    eng = np.zeros(2, dtype=np.int64)
-    _limit_torque(q, LM, tl, eng)
-    r = _fixed_force_torque(J, T0, F)
-    for i in range(2):
-        R[i] = r[i] + tl[i]
+    r0, r1 = _fixed_force_torque(J, T0, F)
+    R[0] = r0 + _limit_joint(q[0], LM, 0)[0]
+    R[1] = r1 + _limit_joint(q[1], LM, 1)[0]
     return status
 
 
 @_njit
-def _geometric_stiffness(G, P, q, F, T, h, Kg):
+def _geometric_stiffness(G, P, q, F, T, h, Kg, W):
     """Kg = -d(-J^T F + T0)/dq at fixed muscle forces F (tendon geometry, gravity, springs) by
-    forward differences from T = -J^T F + T0 at q; MuJoCo's geometry has no solver noise, so
-    h = 1e-6 rad leaves a relative error of about 1e-6."""
-    (mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid, bias,
-     passive, site_xpos, hand_id, jacp, jacr) = G
-    n = P.shape[0]
-    l2 = np.empty(n)
-    J2 = np.empty((n, 2))
-    T2 = np.empty(2)
-    hd = np.empty(2)
-    jh = np.empty((2, 2))
-    qq = q.copy()
+    forward differences from T = -J^T F + T0 at q; the geometry has no solver noise, so
+    h = 1e-6 rad leaves a relative error of about 1e-6. Scratch arrays from the work tuple W."""
+    l2, J2, T2, hd, jh, qq = W[13], W[14], W[15], W[16], W[17], W[18]
+    qq[0], qq[1] = q[0], q[1]
     for k in range(2):
         qq[k] = q[k] + h
-        _geometry(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qq, qpos, ten_len, ten_j,
-                  jidx, tid, bias, passive, site_xpos, hand_id, jacp, jacr, l2, J2, T2, hd, jh,
-                  False)
-        tp = _fixed_force_torque(J2, T2, F)
+        _geometry(G, qq, l2, J2, T2, hd, jh, False)
+        tp0, tp1 = _fixed_force_torque(J2, T2, F)
         qq[k] = q[k]
-        for i in range(2):
-            Kg[i, k] = -(tp[i] - T[i]) / h
+        Kg[0, k] = -(tp0 - T[0]) / h
+        Kg[1, k] = -(tp1 - T[1]) / h
 
 
 @_njit
@@ -319,10 +310,8 @@ def _assemble(Kg, J, dFdl, LM, q, K):
             for j in range(n):
                 acc += J[j, a] * dFdl[j] * J[j, b]
             K[a, b] = acc
-    kl = np.zeros(2)
-    _limit_stiffness(q, LM, 1e-7, kl)
     for i in range(2):
-        K[i, i] += kl[i]
+        K[i, i] += _limit_stiffness(q[i], LM, i, 1e-7)
     s = 0.5 * (K[0, 1] + K[1, 0])
     K[0, 1] = s
     K[1, 0] = s
@@ -357,20 +346,22 @@ def _descent_step(K, R, max_step):
 @_njit
 def _new_work(n):
     """Work arrays of one solve: F, dF/dl, dF/du, l (n), J (n, 2), T (2) = -J^T F + T0, T0,
-    hand, R (2), hand Jacobian (2, 2), Kg, K (2, 2), and flags: [0] the arrays are those of the
-    posture the solve ended at, [1] Kg was computed there."""
+    hand, R (2), hand Jacobian (2, 2), Kg, K (2, 2), flags: [0] the arrays are those of the
+    posture the solve ended at, [1] Kg was computed there; then the scratch space of the
+    geometric stiffness: l, J, T0, hand, hand Jacobian, q."""
     return (np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, 2)), np.zeros(2),
             np.zeros(2), np.zeros(2), np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2)),
-            np.zeros((2, 2)), np.zeros(2, dtype=np.int64))
+            np.zeros((2, 2)), np.zeros(2, dtype=np.int64),
+            np.zeros(n), np.zeros((n, 2)), np.zeros(2), np.zeros(2), np.zeros((2, 2)),
+            np.zeros(2))
 
 
 @_njit
 def _eval_at(G, P, LM, u, q, lce, W):
     """Evaluate everything at q into W; returns the _evaluate status."""
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh = W[:10]
     st = _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jh, R, True)
-    t = _fixed_force_torque(J, T0, F)
-    T[0], T[1] = t[0], t[1]
+    T[0], T[1] = _fixed_force_torque(J, T0, F)
     return st
 
 
@@ -383,7 +374,7 @@ def _solve(G, P, LM, u, q, lce, have_kg, opts, W):
     is slow; the muscle part of K is exact at every iteration. On return W holds the state at
     q (and its Kg, K when converged)."""
     tol, h, max_step, max_iter = opts[0], opts[1], opts[2], int(opts[3])
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W[:13]
     moved = 0.0
     fl[0] = 0
     fl[1] = 0
@@ -393,7 +384,7 @@ def _solve(G, P, LM, u, q, lce, have_kg, opts, W):
             return _NONPHYSICAL, it
         fresh = False
         if not have_kg or moved > 0.05 or it >= 8:
-            _geometric_stiffness(G, P, q, F, T, h, Kg)
+            _geometric_stiffness(G, P, q, F, T, h, Kg, W)
             have_kg = True
             fresh = True
             moved = 0.0
@@ -424,7 +415,7 @@ def _continuation(G, P, LM, u0, u, q, lce, opts, cont, W):
         span = max(span, abs(u[j] - u0[j]))
     ds_max = min(ds_max, du_max / span) if span > 0.0 else 1.0
     ds_min = ds_max / 64.0
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W[:13]
     us = u0.copy()
     st, its = _solve(G, P, LM, us, q, lce, False, opts, W)
     if st != _CONVERGED:
@@ -482,7 +473,7 @@ def _continuation(G, P, LM, u0, u, q, lce, opts, cont, W):
         steps += 1
         ds = min(ds_max, 2.0 * ds)
         if s < 1.0:  # the tangent at the new point needs its stiffness there
-            _geometric_stiffness(G, P, q, F, T, opts[1], Kg)
+            _geometric_stiffness(G, P, q, F, T, opts[1], Kg, W)
             _assemble(Kg, J, dFdl, LM, q, K)
             Kg0[:, :] = Kg
             K0[:, :] = K
@@ -496,16 +487,16 @@ def _finish(G, P, LM, u, q, lce, opts, W, out_f, out_R, out_hand, out_K, out_dq,
             out_eng):
     """At a solution q: forces, residual, hand, stiffness and the IFT derivatives."""
     n = P.shape[0]
-    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W
+    F, dFdl, dFdu, l, J, T, T0, hand, R, jh, Kg, K, fl = W[:13]
     # the last solve already evaluated everything at q (and maybe Kg): do not repeat it
     st = 0 if fl[0] == 1 else _eval_at(G, P, LM, u, q, lce, W)
     if fl[1] != 1:
-        _geometric_stiffness(G, P, q, F, T, opts[1], Kg)
+        _geometric_stiffness(G, P, q, F, T, opts[1], Kg, W)
     _assemble(Kg, J, dFdl, LM, q, out_K)
     fl[0] = 0
     fl[1] = 0
-    tl = np.zeros(2)
-    _limit_torque(q, LM, tl, out_eng)
+    for i in range(2):
+        out_eng[i] = _limit_joint(q[i], LM, i)[1]
     for j in range(n):
         out_f[j] = F[j]
     for i in range(2):
@@ -531,13 +522,13 @@ def _finish(G, P, LM, u, q, lce, opts, W, out_f, out_R, out_hand, out_K, out_dq,
 
 @_njit
 def _batch(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid,
-           bias, passive, site_xpos, hand_id, jacp, jacr, P, LM, U, u0, q_start, lce_start,
-           Q_init, mode, opts, cont, Q, LCE, FM, RES, HAND, KS, DQ, DH, ENG, STATUS, FOLDS,
-           ITER):
+           bias, passive, site_xpos, hand_id, jacp, jacr, native, gi, gf, gw, P, LM, U, u0,
+           q_start, lce_start, Q_init, mode, opts, cont, Q, LCE, FM, RES, HAND, KS, DQ, DH, ENG,
+           STATUS, FOLDS, ITER):
     """Rest postures of every row of U (see rest_postures). The MuJoCo handles come as separate
     arguments (numba's dispatcher types a tuple argument in Python, slowly, on every call)."""
     G = (mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid,
-         bias, passive, site_xpos, hand_id, jacp, jacr)
+         bias, passive, site_xpos, hand_id, jacp, jacr, native, gi, gf, gw)
     n = P.shape[0]
     W = _new_work(n)
     for i in range(U.shape[0]):
@@ -570,12 +561,12 @@ def _batch(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_
 
 @_njit
 def _local_hands(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx,
-                 tid, bias, passive, site_xpos, hand_id, jacp, jacr, P, LM, U, Q_init, opts,
-                 HAND, DH, OK, QOUT, DQ):
+                 tid, bias, passive, site_xpos, hand_id, jacp, jacr, native, gi, gf, gw, P, LM, U,
+                 Q_init, opts, HAND, DH, OK, QOUT, DQ):
     """Local solves from Q_init: only the rest hand, its derivative and whether the rest
     posture is converged, physical and stable (the constraint callbacks of the optimiser)."""
     G = (mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid,
-         bias, passive, site_xpos, hand_id, jacp, jacr)
+         bias, passive, site_xpos, hand_id, jacp, jacr, native, gi, gf, gw)
     n = P.shape[0]
     W = _new_work(n)
     q = np.empty(2)
@@ -654,12 +645,17 @@ class _Solver:
         o = RestOptions()
         self.opts = np.array([o.tol, o.fd_step, o.max_step, float(o.max_iter)])
 
+        # the compiled statics where they cover the model (decided once, here), else MuJoCo's
+        # own position stages through the private MjData
+        self.geometry = _geom.geometry_model(m, model.tendon_ids, int(model.hand_site_id))
+        g = self.geometry
+
         # what the kernels take: addresses and views of the private MjData (built once)
         d = self.d
         self.G = (self.m._address, d._address, *_function_addresses(), d.qpos, d.ten_length,
                   d.ten_J, self.jidx, np.ascontiguousarray(model.tendon_ids, dtype=np.int64),
                   self.bias, d.qfrc_passive, d.site_xpos, int(model.hand_site_id), self.jacp,
-                  self.jacr)
+                  self.jacr, g.supported, g.gi, g.gf, g.gw)
 
 
 _SOLVERS: dict[str, _Solver] = {}

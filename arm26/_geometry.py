@@ -9,22 +9,24 @@ For the rest-posture solver (arm26.rest), which needs at each joint configuratio
 * the hand site's position and its translational Jacobian.
 
 The algorithms are those MuJoCo uses (mj_kinematics for the kinematic tree of hinge and slide
-joints, mju_wrap with its 2-D circle wrap, the spatial-tendon loop of mj_tendon that
-builds the Jacobian from the straight segments between points on different bodies, mj_rne at
-zero velocity), rewritten here for numba from MuJoCo's documented behaviour so that the values
-agree with MuJoCo's to rounding (tests/test_geometry.py: <= 1e-12 relative on random postures).
-One evaluation costs well under a microsecond, against ~4-6 us for mj_kinematics + mj_comPos +
-mj_tendon + mj_rne + mj_passive + mj_jacSite through MuJoCo's C API.
+joints, mju_wrap's 2-D circle wrap, the spatial-tendon loop of mj_tendon that builds the
+Jacobian from the straight segments between points on different bodies, mj_rne at zero
+velocity, mj_passive's joint springs), written anew for numba after MuJoCo's source and
+documentation so that the values agree with MuJoCo's to rounding (tests/test_geometry.py:
+<= 1e-12 relative on random postures of both packaged models, and mju_wrap itself on random
+wraps). One evaluation costs about a microsecond, a few times less than mj_kinematics +
+mj_comPos + mj_tendon + mj_rne + mj_passive + mj_jacSite through MuJoCo's C API.
 
 :func:`geometry_model` decides once per model whether everything the statics need is covered;
 when not (a feature listed in its ``reason``), arm26.rest keeps calling MuJoCo's own functions.
 Covered: a kinematic tree of hinge and slide joints (any number per body; mocap bodies at their
 model pose), spatial tendons of sites, sphere / cylinder wraps whose side site (if any) sits on
 the geom's body outside the geom, and pulleys; fixed tendons, linear joint springs, gravity.
-Not covered (the MuJoCo path): inside wraps (side site within the geom; MuJoCo 4 changed their
-solver) and side sites on another body than their geom, wrapping chains (consecutive geoms)
-and spools (MuJoCo 4), tendon springs, nonlinear (polynomial) springs, gravity compensation,
-fluid forces, plugins, sleeping.
+Not covered (the MuJoCo path): inside wraps (a side site within its geom: MuJoCo 4 solves
+them otherwise than MuJoCo 3's published algorithm, ~1e-7 apart, and its source was not at hand)
+and side sites on another body than their geom (they could move inside it), wrapping chains
+(consecutive geoms) and spools (MuJoCo 4), tendon springs, nonlinear (polynomial) springs,
+gravity compensation, fluid forces, plugins, sleeping.
 
 The side-site rule is MuJoCo 4's (changelog 4.0.0, "Changed the semantics of sidesite"): the
 wrap is the shortest path homotopic to the polyline end -> side site -> end in the plane
@@ -60,24 +62,25 @@ _WRAP_CYLINDER = int(mujoco.mjtWrap.mjWRAP_CYLINDER)
 # The header of the int array gi: sizes, the hand site, then the offsets of every array in gi,
 # gf (model floats) and gw (work). Kernels index the flat arrays directly (no views: creating
 # array views in numba costs tens of nanoseconds each, more than the arithmetic here).
-_SIZES = ("nb", "nj", "nq", "nv", "ns", "ng", "nw", "nt", "hand", "nks", "nkg")
+_SIZES = ("nb", "nj", "nq", "nv", "ns", "ng", "nw", "nt", "hand", "nks", "nkg", "nst")
 _INT_ARRAYS = ("parent", "jntadr", "jntnum", "jtype", "qadr", "dadr", "moves", "site_body",
-               "geom_body", "wtype", "wobj", "wside", "tadr", "tnum", "ksite", "kgeom")
+               "geom_body", "wtype", "wobj", "wside", "tadr", "tnum", "ksite", "kgeom",
+               "stepdofs")
 _FLOAT_ARRAYS = ("bpos", "bquat", "bipos", "bmass", "jaxis", "jpos", "qpos0", "stiff",
                  "qspring", "spos", "gpos", "gquat", "grad", "wprm", "grav")
 _WORK_ARRAYS = ("xpos", "xquat", "xmat", "xanchor", "xaxis", "sxpos", "gxpos", "gxmat", "subm",
-                "submx")
-_NB, _NJ, _NQ, _NV, _NS, _NG, _NW, _NT, _HAND, _NKS, _NKG = range(len(_SIZES))
+                "submx", "qlast", "steplen", "stepJ")
+_NB, _NJ, _NQ, _NV, _NS, _NG, _NW, _NT, _HAND, _NKS, _NKG, _NST = range(len(_SIZES))
 _I0 = len(_SIZES)
 _F0 = _I0 + len(_INT_ARRAYS)
 _O0 = _F0 + len(_FLOAT_ARRAYS)
 _HEADER = _O0 + len(_WORK_ARRAYS)
 (_I_PARENT, _I_JNTADR, _I_JNTNUM, _I_JTYPE, _I_QADR, _I_DADR, _I_MOVES, _I_SBODY, _I_GBODY,
- _I_WTYPE, _I_WOBJ, _I_WSIDE, _I_TADR, _I_TNUM, _I_KSITE, _I_KGEOM) = range(_I0, _F0)
+ _I_WTYPE, _I_WOBJ, _I_WSIDE, _I_TADR, _I_TNUM, _I_KSITE, _I_KGEOM, _I_STEPDOFS) = range(_I0, _F0)
 (_F_BPOS, _F_BQUAT, _F_BIPOS, _F_BMASS, _F_JAXIS, _F_JPOS, _F_QPOS0, _F_STIFF, _F_QSPRING,
  _F_SPOS, _F_GPOS, _F_GQUAT, _F_GRAD, _F_WPRM, _F_GRAV) = range(_F0, _O0)
 (_O_XPOS, _O_XQUAT, _O_XMAT, _O_XANCHOR, _O_XAXIS, _O_SXPOS, _O_GXPOS, _O_GXMAT, _O_SUBM,
- _O_SUBMX) = range(_O0, _HEADER)
+ _O_SUBMX, _O_QLAST, _O_STEPLEN, _O_STEPJ) = range(_O0, _HEADER)
 
 
 @dataclass(frozen=True)
@@ -202,16 +205,43 @@ def geometry_model(m: mujoco.MjModel, tendon_ids, hand_site: int) -> Geometry:
     moving = moves.any(axis=1)
     ksite = [i for i in sites if moving[m.site_bodyid[i]]]
     kgeom = [g for g in geoms if moving[m.geom_bodyid[g]]]
+    # the steps of the spatial tendons' paths (a straight segment site -> site, or a wrap
+    # site -> geom -> site) in the order the kernel takes them, and the dofs that move any body
+    # a step involves: an evaluation at a q that differs from the last one in one dof only
+    # recomputes the steps (and bodies) that dof moves (_statics_mode)
+    stepdofs = []
+    for t in range(len(tendon_ids)):
+        a, num = tadr[t], tnum[t]
+        if wt[a] == _WRAP_JOINT:
+            continue
+        j = 0
+        while j < num - 1:
+            if _WRAP_PULLEY in (wt[a + j], wt[a + j + 1]):
+                j += 1
+                continue
+            bodies = [m.site_bodyid[wo[a + j]]]
+            if wt[a + j + 1] in (_WRAP_SPHERE, _WRAP_CYLINDER):
+                bodies += [m.geom_bodyid[wo[a + j + 1]], m.site_bodyid[wo[a + j + 2]]]
+                if wside[a + j + 1] >= 0:
+                    bodies.append(m.site_bodyid[wside[a + j + 1]])
+                j += 2
+            else:
+                bodies.append(m.site_bodyid[wo[a + j + 1]])
+                j += 1
+            stepdofs.append(moves[bodies].any(axis=0))
+    stepdofs = np.asarray(stepdofs, np.int64).reshape(-1, nv)
+    nst = len(stepdofs)
     ints = [m.body_parentid, m.body_jntadr, m.body_jntnum, m.jnt_type, m.jnt_qposadr,
             m.jnt_dofadr, moves.ravel(), m.site_bodyid, m.geom_bodyid, wt, wo, wside, tadr, tnum,
-            ksite, kgeom]
+            ksite, kgeom, stepdofs.ravel()]
     floats = [m.body_pos, m.body_quat, m.body_ipos, m.body_mass, m.jnt_axis, m.jnt_pos,
               m.qpos0, stiffness, m.qpos_spring, m.site_pos, m.geom_pos, m.geom_quat,
               m.geom_size[:, 0], wprm, gravity]
-    work = [3 * nb, 4 * nb, 9 * nb, 3 * nj, 3 * nj, 3 * ns, 3 * ng, 9 * ng, nb, 3 * nb]
+    work = [3 * nb, 4 * nb, 9 * nb, 3 * nj, 3 * nj, 3 * ns, 3 * ng, 9 * ng, nb, 3 * nb, nq, nst,
+            nst * nv]
     header = np.zeros(_HEADER, np.int64)
     header[:_I0] = [nb, nj, nq, nv, ns, ng, len(wt), len(tendon_ids), int(hand_site),
-                    len(ksite), len(kgeom)]
+                    len(ksite), len(kgeom), nst]
     ints = [np.asarray(a, np.int64).ravel() for a in ints]
     floats = [np.asarray(a, np.float64).ravel() for a in floats]
     header[_I0:_F0] = _HEADER + np.concatenate([[0], np.cumsum([len(a) for a in ints])[:-1]])
@@ -226,6 +256,7 @@ def geometry_model(m: mujoco.MjModel, tendon_ids, hand_site: int) -> Geometry:
     gw[o[5]:o[5] + 3 * ns] = d.site_xpos.ravel()
     gw[o[6]:o[6] + 3 * ng] = d.geom_xpos.ravel()
     gw[o[7]:o[7] + 9 * ng] = d.geom_xmat.ravel()
+    gw[o[10]:o[10] + nq] = np.nan  # no last evaluation yet
     return Geometry(True, "", gi, gf, gw)
 
 
@@ -298,22 +329,25 @@ def _frame_point(gw, b, gi, p, po, out, oo):
 
 
 @_njit
-def _kinematics(gi, gf, gw, q):
+def _kinematics(gi, gf, gw, q, k):
     """Body frames, joint anchors and axes, and the moving sites' positions and wrap geoms'
-    frames at qpos = q."""
-    nb = gi[_NB]
+    frames at qpos = q: all of them (k = -1), or those that dof k moves (k >= 0; the others
+    hold their values from the last evaluation, at a q equal to this one but in q[k])."""
+    nb, nv, o_mv = gi[_NB], gi[_NV], gi[_I_MOVES]
     o_par, o_ja, o_jn, o_jt, o_qa = (gi[_I_PARENT], gi[_I_JNTADR], gi[_I_JNTNUM], gi[_I_JTYPE],
                                      gi[_I_QADR])
     o_bp, o_bq, o_ax, o_jp, o_q0 = (gi[_F_BPOS], gi[_F_BQUAT], gi[_F_JAXIS], gi[_F_JPOS],
                                     gi[_F_QPOS0])
     o_xp, o_xq, o_xm, o_an, o_xa = (gi[_O_XPOS], gi[_O_XQUAT], gi[_O_XMAT], gi[_O_XANCHOR],
                                     gi[_O_XAXIS])
-    for k in range(3):
-        gw[o_xp + k] = 0.0
+    for a in range(3):
+        gw[o_xp + a] = 0.0
     gw[o_xq] = 1.0
     gw[o_xq + 1] = gw[o_xq + 2] = gw[o_xq + 3] = 0.0
     _quat2mat(1.0, 0.0, 0.0, 0.0, gw, o_xm)
     for b in range(1, nb):
+        if k >= 0 and gi[o_mv + b * nv + k] == 0:
+            continue
         pid = gi[o_par + b]
         bp = o_bp + 3 * b
         bq = o_bq + 4 * b
@@ -362,22 +396,25 @@ def _kinematics(gi, gf, gw, q):
         gw[o_xp + 3 * b], gw[o_xp + 3 * b + 1], gw[o_xp + 3 * b + 2] = p0, p1, p2
         _quat2mat(w0, w1, w2, w3, gw, o_xm + 9 * b)
     o_sb, o_sp, o_sx, o_ks = gi[_I_SBODY], gi[_F_SPOS], gi[_O_SXPOS], gi[_I_KSITE]
-    for k in range(gi[_NKS]):
-        i = gi[o_ks + k]
-        _frame_point(gw, gi[o_sb + i], gi, gf, o_sp + 3 * i, gw, o_sx + 3 * i)
+    for kk in range(gi[_NKS]):
+        i = gi[o_ks + kk]
+        b = gi[o_sb + i]
+        if k < 0 or gi[o_mv + b * nv + k]:
+            _frame_point(gw, b, gi, gf, o_sp + 3 * i, gw, o_sx + 3 * i)
     o_gb, o_gp, o_gq, o_gx, o_gm = (gi[_I_GBODY], gi[_F_GPOS], gi[_F_GQUAT], gi[_O_GXPOS],
                                     gi[_O_GXMAT])
     o_kg = gi[_I_KGEOM]
-    for k in range(gi[_NKG]):
-        g = gi[o_kg + k]
+    for kk in range(gi[_NKG]):
+        g = gi[o_kg + kk]
         b = gi[o_gb + g]
+        if k >= 0 and gi[o_mv + b * nv + k] == 0:
+            continue
         _frame_point(gw, b, gi, gf, o_gp + 3 * g, gw, o_gx + 3 * g)
         xq = o_xq + 4 * b
         gq = o_gq + 4 * g
         w0, w1, w2, w3 = _qmul(gw[xq], gw[xq + 1], gw[xq + 2], gw[xq + 3],
                                gf[gq], gf[gq + 1], gf[gq + 2], gf[gq + 3])
-        w0, w1, w2, w3 = _qnormalize(w0, w1, w2, w3)
-        _quat2mat(w0, w1, w2, w3, gw, o_gm + 9 * g)
+        _quat2mat(w0, w1, w2, w3, gw, o_gm + 9 * g)  # as mj_local2Global: not renormalised
 
 
 # ---------------------------------------------------------------------------------------------
@@ -558,19 +595,22 @@ def _wrap(gw, ox0, ox1, ogp, ogm, radius, cylinder, has_side, oside):
 
 
 @_njit
-def _add_segment(gi, gw, b0, b1, p0, p1, p2, q0, q1, q2, scale, J, t):
-    """J[t] += scale (jac(q, b1) - jac(p, b0))^T (q - p) / |q - p| for the straight segment
-    from p (fixed in body b0) to q (fixed in body b1): its share of the moment arms. The
-    translational Jacobian of a point r of a body that dof v moves is axis_v x (r - anchor_v)
-    (hinge) or axis_v (slide)."""
+def _segment(gi, gw, b0, b1, p0, p1, p2, q0, q1, q2, scale, oj, moment):
+    """The length of the straight segment from p (fixed in body b0) to q (fixed in body b1),
+    and if moment, gw[oj:oj + nv] += scale (jac(q, b1) - jac(p, b0))^T (q - p) / |q - p|: its
+    share of the moment arms. The translational Jacobian of a point r of a body that dof v
+    moves is axis_v x (r - anchor_v) (hinge) or axis_v (slide)."""
     d0 = q0 - p0
     d1 = q1 - p1
     d2 = q2 - p2
     n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    if not moment:
+        return n
     if n < _MINVAL:
         d0, d1, d2 = 1.0, 0.0, 0.0
     else:
-        d0, d1, d2 = d0 / n, d1 / n, d2 / n
+        inv = 1.0 / n
+        d0, d1, d2 = d0 * inv, d1 * inv, d2 * inv
     nj, nv = gi[_NJ], gi[_NV]
     o_jt, o_da, o_mv = gi[_I_JTYPE], gi[_I_DADR], gi[_I_MOVES]
     o_an, o_xa = gi[_O_XANCHOR], gi[_O_XAXIS]
@@ -595,26 +635,29 @@ def _add_segment(gi, gw, b0, b1, p0, p1, p2, q0, q1, q2, scale, J, t):
                 r0, r1, r2 = p0 - c0, p1 - c1, p2 - c2
                 acc -= (a0 * (r1 * d2 - r2 * d1) + a1 * (r2 * d0 - r0 * d2)
                         + a2 * (r0 * d1 - r1 * d0))
-        J[t, v] += scale * acc
+        gw[oj + v] += scale * acc
+    return n
 
 
 @_njit
-def _dist(p0, p1, p2, q0, q1, q2):
-    return math.sqrt((q0 - p0) ** 2 + (q1 - p1) ** 2 + (q2 - p2) ** 2)
-
-
-@_njit
-def _tendons(gi, gf, gw, q, L, J):
+def _tendons(gi, gf, gw, q, L, J, k):
     """Lengths L (nt) and Jacobian J (nt, nv) of the packed tendons (after kinematics), as
     MuJoCo's mj_tendon: each straight segment between points on different bodies adds its
     direction times the difference of its end points' Jacobians (a wrap's arc lies on one body
-    and adds none), over the pulley divisor."""
+    and adds none), over the pulley divisor.
+
+    A path is taken in steps (a straight segment site -> site, or a wrap site -> geom -> site)
+    whose contributions are stored in gw and summed from there: the steps are recomputed all
+    (k = -1), none (k = -2: q is the last evaluation's) or those dof k moves (k >= 0), and the
+    three agree to the bit."""
     nt, nv = gi[_NT], gi[_NV]
     o_qa, o_da, o_sb, o_gb = gi[_I_QADR], gi[_I_DADR], gi[_I_SBODY], gi[_I_GBODY]
-    o_wt, o_wo, o_ws, o_ta, o_tn = (gi[_I_WTYPE], gi[_I_WOBJ], gi[_I_WSIDE], gi[_I_TADR],
-                                    gi[_I_TNUM])
+    o_wt, o_wo, o_ws, o_ta, o_tn, o_sd = (gi[_I_WTYPE], gi[_I_WOBJ], gi[_I_WSIDE], gi[_I_TADR],
+                                          gi[_I_TNUM], gi[_I_STEPDOFS])
     o_gr, o_wp = gi[_F_GRAD], gi[_F_WPRM]
     o_sx, o_gx, o_gm = gi[_O_SXPOS], gi[_O_GXPOS], gi[_O_GXMAT]
+    o_len, o_J = gi[_O_STEPLEN], gi[_O_STEPJ]
+    st = 0
     for t in range(nt):
         L[t] = 0.0
         for v in range(nv):
@@ -622,10 +665,10 @@ def _tendons(gi, gf, gw, q, L, J):
         adr = gi[o_ta + t]
         num = gi[o_tn + t]
         if gi[o_wt + adr] == _WRAP_JOINT:
-            for k in range(adr, adr + num):
-                jnt = gi[o_wo + k]
-                L[t] += gf[o_wp + k] * q[gi[o_qa + jnt]]
-                J[t, gi[o_da + jnt]] += gf[o_wp + k]
+            for w in range(adr, adr + num):
+                jnt = gi[o_wo + w]
+                L[t] += gf[o_wp + w] * q[gi[o_qa + jnt]]
+                J[t, gi[o_da + jnt]] += gf[o_wp + w]
             continue
         divisor = 1.0
         j = 0
@@ -637,38 +680,42 @@ def _tendons(gi, gf, gw, q, L, J):
                     divisor = gf[o_wp + adr + j]
                 j += 1
                 continue
-            s0 = gi[o_wo + adr + j]
-            s1 = gi[o_wo + adr + j + 1]
-            wlen = -1.0
-            g = -1
-            step = 1
-            w0 = w1 = w2 = w3 = w4 = w5 = 0.0
-            if t1 == _WRAP_SPHERE or t1 == _WRAP_CYLINDER:
-                g = s1
-                side = gi[o_ws + adr + j + 1]
-                s1 = gi[o_wo + adr + j + 2]
-                step = 2
-                wlen, w0, w1, w2, w3, w4, w5 = _wrap(
-                    gw, o_sx + 3 * s0, o_sx + 3 * s1, o_gx + 3 * g, o_gm + 9 * g,
-                    gf[o_gr + g], t1 == _WRAP_CYLINDER, side >= 0, o_sx + 3 * max(side, 0))
-            b0 = gi[o_sb + s0]
-            b1 = gi[o_sb + s1]
-            x0, y0, z0 = gw[o_sx + 3 * s0], gw[o_sx + 3 * s0 + 1], gw[o_sx + 3 * s0 + 2]
-            x1, y1, z1 = gw[o_sx + 3 * s1], gw[o_sx + 3 * s1 + 1], gw[o_sx + 3 * s1 + 2]
-            scale = 1.0 / divisor
-            if wlen < 0.0:
-                L[t] += _dist(x0, y0, z0, x1, y1, z1) / divisor
-                if b0 != b1:
-                    _add_segment(gi, gw, b0, b1, x0, y0, z0, x1, y1, z1, scale, J, t)
-            else:
-                bg = gi[o_gb + g]
-                L[t] += (_dist(x0, y0, z0, w0, w1, w2) + wlen
-                         + _dist(w3, w4, w5, x1, y1, z1)) / divisor
-                if b0 != bg:
-                    _add_segment(gi, gw, b0, bg, x0, y0, z0, w0, w1, w2, scale, J, t)
-                if bg != b1:
-                    _add_segment(gi, gw, bg, b1, w3, w4, w5, x1, y1, z1, scale, J, t)
-            j += step
+            wrapped = t1 == _WRAP_SPHERE or t1 == _WRAP_CYLINDER
+            oj = o_J + st * nv
+            if k == -1 or (k >= 0 and gi[o_sd + st * nv + k]):
+                # recompute this step's contributions
+                for v in range(nv):
+                    gw[oj + v] = 0.0
+                s0 = gi[o_wo + adr + j]
+                s1 = gi[o_wo + adr + j + 1]
+                wlen = -1.0
+                g = -1
+                w0 = w1 = w2 = w3 = w4 = w5 = 0.0
+                if wrapped:
+                    g = s1
+                    side = gi[o_ws + adr + j + 1]
+                    s1 = gi[o_wo + adr + j + 2]
+                    wlen, w0, w1, w2, w3, w4, w5 = _wrap(
+                        gw, o_sx + 3 * s0, o_sx + 3 * s1, o_gx + 3 * g, o_gm + 9 * g,
+                        gf[o_gr + g], t1 == _WRAP_CYLINDER, side >= 0, o_sx + 3 * max(side, 0))
+                b0 = gi[o_sb + s0]
+                b1 = gi[o_sb + s1]
+                x0, y0, z0 = gw[o_sx + 3 * s0], gw[o_sx + 3 * s0 + 1], gw[o_sx + 3 * s0 + 2]
+                x1, y1, z1 = gw[o_sx + 3 * s1], gw[o_sx + 3 * s1 + 1], gw[o_sx + 3 * s1 + 2]
+                scale = 1.0 / divisor
+                if wlen < 0.0:
+                    gw[o_len + st] = _segment(gi, gw, b0, b1, x0, y0, z0, x1, y1, z1, scale, oj,
+                                              b0 != b1) / divisor
+                else:
+                    bg = gi[o_gb + g]
+                    d0 = _segment(gi, gw, b0, bg, x0, y0, z0, w0, w1, w2, scale, oj, b0 != bg)
+                    d1 = _segment(gi, gw, bg, b1, w3, w4, w5, x1, y1, z1, scale, oj, bg != b1)
+                    gw[o_len + st] = (d0 + wlen + d1) / divisor
+            j += 2 if wrapped else 1
+            L[t] += gw[o_len + st]
+            for v in range(nv):
+                J[t, v] += gw[oj + v]
+            st += 1
 
 
 @_njit
@@ -726,11 +773,39 @@ def _gravity_springs(gi, gf, gw, q, T0):
 
 
 @_njit
+def _statics_mode(gi, gw, q):
+    """What to recompute at q, from the q of the last evaluation (stored in gw, then set to
+    q): -1 everything, -2 nothing (the same q), k >= 0 what dof k moves (q differs from the
+    last one in q[k] only: the other columns of a forward difference reuse the rest). With
+    hinge and slide joints only, the qpos and dof indices coincide."""
+    nq = gi[_NQ]
+    o = gi[_O_QLAST]
+    k = -2
+    fresh = False
+    for i in range(nq):
+        last = gw[o + i]
+        if last != last:  # NaN: no last evaluation yet
+            fresh = True
+        elif q[i] != last:
+            k = i if k == -2 else -1
+    if fresh:
+        k = -1
+    for i in range(nq):
+        gw[o + i] = q[i]
+    return k
+
+
+@_njit
 def statics(gi, gf, gw, q, L, J, T0, hand, jhand, want_jac):
     """Everything the rest solver needs at q: tendon lengths L (nt) and Jacobian J (nt, nv),
-    T0 = -G + tau_spring (nv), the hand (x, z) and, if want_jac, its Jacobian (2, nv)."""
-    _kinematics(gi, gf, gw, q)
-    _tendons(gi, gf, gw, q, L, J)
+    T0 = -G + tau_spring (nv), the hand (x, z) and, if want_jac, its Jacobian (2, nv).
+
+    gw carries the state of the last evaluation: a q that differs from it in one coordinate
+    recomputes only what that dof moves (to the bit the same as everything anew)."""
+    k = _statics_mode(gi, gw, q)
+    if k != -2:
+        _kinematics(gi, gf, gw, q, k)
+    _tendons(gi, gf, gw, q, L, J, k)
     _gravity_springs(gi, gf, gw, q, T0)
     h = gi[_HAND]
     o = gi[_O_SXPOS] + 3 * h

@@ -412,16 +412,13 @@ class TaskConstraint:
 
     def _evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         _ = self.pool
-        U = np.vstack([self._anchor_u, self._recent_u])
-        Q = np.vstack([self._anchor_q, self._recent_q])
-        D = np.concatenate([self._anchor_dq, self._recent_dq])
-        k = np.argmin(((X[:, None, :] - U[None, :, :]) ** 2).sum(axis=2), axis=1)
-        # first-order prediction from the nearest known solution (its implicit-function
-        # derivative), kept only where it is a small step
-        step = np.einsum("mjn,mn->mj", D[k], X - U[k])
-        step[np.linalg.norm(step, axis=1) > 0.2] = 0.0
-        q0 = Q[k] + step
-        hand, dh, ok, q, dq = local_rest_hands(self.fs.model, X, q0)
+        # from the first-order prediction of the nearest known solution (anchors, then the
+        # recent solutions of this ask; its implicit-function derivative), kept only where it
+        # is a small step: searched and solved in one compiled call
+        hand, dh, ok, q, dq = local_rest_hands(
+            self.fs.model, X, known=((self._anchor_u, self._anchor_q, self._anchor_dq),
+                                     (self._recent_u, self._recent_q, self._recent_dq)),
+            max_prediction=0.2)
         keep = ok
         self._recent_u = np.vstack([self._recent_u, X[keep]])[-RECENT:]
         self._recent_q = np.vstack([self._recent_q, q[keep]])[-RECENT:]

@@ -486,7 +486,7 @@ def _static_h(l_ce, l_mtu, u, p):
 @_jit
 def _muscle_static(l_mtu, u, p, guess):
     """Static CE length by safeguarded Newton on [0, l_MTU] from ``guess`` (Brent of
-    muscle.py without one) -> (l_CE, F, dF/dl_MTU, dF/du)."""
+    muscle.py without one) -> (l_CE, F, dF/dl_MTU, dF/du, dl_CE/dl_MTU)."""
     if not (guess > 0.0 and guess < l_mtu):
         # no warm start: the tendon about 2 % stretched is close for most states (Newton below
         # then converges in a few steps; Brent of muscle.py if that leaves the bracket)
@@ -534,10 +534,10 @@ def _muscle_static(l_mtu, u, p, guess):
     # implicit differentiation: dl_CE = -(h_m dl_MTU + h_u du) / h_l; F = F_SEE(l_MTU - l_CE)
     dfs = h_m  # dF_SEE/dl_SEE (= dh/dl_MTU)
     if h_l == 0.0:
-        return x, fs, 0.0, 0.0
+        return x, fs, 0.0, 0.0, 0.0
     dl_m = -h_m / h_l
     dl_u = -h_u / h_l
-    return x, fs, dfs * (1.0 - dl_m), -dfs * dl_u
+    return x, fs, dfs * (1.0 - dl_m), -dfs * dl_u, dl_m
 
 
 # ---------------------------------------------------------------------------------------------

@@ -29,14 +29,19 @@ is dynamic, not quasi-static. :func:`rest_alternatives` lists every stable rest 
 Derivatives by the implicit function theorem: dq/du = K^{-1} dR/du with dR/du = -J^T diag(dF/du),
 d hand/du = J_hand dq/du. The muscle part of K is analytic (implicit differentiation of the static
 CE equation); the geometric part (the change of J^T F, G and springs with q at fixed forces) is a
-forward finite difference of MuJoCo's own tendon geometry.
+forward finite difference of the tendon geometry.
 
-Everything runs in compiled code; MuJoCo's position stages are called through its C API
-(mj_kinematics, mj_comPos, mj_tendon, mj_rne, mj_passive, mj_jacSite), as the simulator does.
+Everything runs in compiled code. The geometry (tendon lengths and moment arms, gravity torques,
+springs, the hand and its Jacobian) is arm26._geometry's compiled copy of MuJoCo's, read off the
+compiled mjModel and equal to MuJoCo's to rounding (tests/test_geometry.py); a model that uses
+something it does not cover (its ``reason``: e.g. an inside wrap, tendon springs, gravity
+compensation) falls back, once at load, to MuJoCo's own position stages called through its C
+API (mj_kinematics, mj_comPos, mj_tendon, mj_rne, mj_passive, mj_jacSite), as the simulator does.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import ctypes
 import functools
@@ -266,15 +271,23 @@ def _fixed_force_torque(J, T0, F):
 
 
 @_njit
-def _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jhand, R, want_jac):
+def _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jhand, R, want_jac, lprev,
+              dlce, predict):
     """Residual R(q, u) at q; updates the muscle states (lce warm start) in place.
+    If predict, lce and dlce = dl_CE/dl_MTU are those of the last evaluation, whose tendon
+    lengths l still holds: the warm start then moves along the tangent, lce + dlce (l_new - l),
+    and the static CE equation takes fewer Newton steps (to the same root).
     Returns status: 0 ok, 2 non-physical (a CE length outside (0, l_MTU) or lambda > 2.5)."""
+    n = P.shape[0]
+    for j in range(n):
+        lprev[j] = l[j]
     _geometry(G, q, l, J, T0, hand, jhand, want_jac)
     status = 0
-    for j in range(P.shape[0]):
+    for j in range(n):
         p = P[j]
-        x, f, d_l, d_u = _muscle_static(l[j], u[j], p, lce[j])
-        lce[j], F[j], dFdl[j], dFdu[j] = x, f, d_l, d_u
+        guess = lce[j] + dlce[j] * (l[j] - lprev[j]) if predict else lce[j]
+        x, f, d_l, d_u, d_m = _muscle_static(l[j], u[j], p, guess)
+        lce[j], F[j], dFdl[j], dFdu[j], dlce[j] = x, f, d_l, d_u, d_m
         if not (math.isfinite(x) and 0.0 < x < l[j] and x / p[L_CEOPT] <= HATZE_LAMBDA_MAX):
             status = _NONPHYSICAL
     r0, r1 = _fixed_force_torque(J, T0, F)
@@ -290,7 +303,9 @@ def _geometric_stiffness(G, P, q, F, T, h, Kg, W):
     h = 1e-6 rad leaves a relative error of about 1e-6. Scratch arrays from the work tuple W."""
     l2, J2, T2, hd, jh, qq = W[13], W[14], W[15], W[16], W[17], W[18]
     qq[0], qq[1] = q[0], q[1]
-    for k in range(2):
+    # the elbow's column first: right after an evaluation at q the compiled statics then
+    # recompute only what the elbow moves (the same numbers as all anew)
+    for k in range(1, -1, -1):
         qq[k] = q[k] + h
         _geometry(G, qq, l2, J2, T2, hd, jh, False)
         tp0, tp1 = _fixed_force_torque(J2, T2, F)
@@ -348,19 +363,22 @@ def _new_work(n):
     """Work arrays of one solve: F, dF/dl, dF/du, l (n), J (n, 2), T (2) = -J^T F + T0, T0,
     hand, R (2), hand Jacobian (2, 2), Kg, K (2, 2), flags: [0] the arrays are those of the
     posture the solve ended at, [1] Kg was computed there; then the scratch space of the
-    geometric stiffness: l, J, T0, hand, hand Jacobian, q."""
+    geometric stiffness: l, J, T0, hand, hand Jacobian, q; and per muscle the last
+    evaluation's tendon length and dl_CE/dl_MTU (the warm start's tangent)."""
     return (np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, 2)), np.zeros(2),
             np.zeros(2), np.zeros(2), np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2)),
             np.zeros((2, 2)), np.zeros(2, dtype=np.int64),
             np.zeros(n), np.zeros((n, 2)), np.zeros(2), np.zeros(2), np.zeros((2, 2)),
-            np.zeros(2))
+            np.zeros(2), np.zeros(n), np.zeros(n))
 
 
 @_njit
-def _eval_at(G, P, LM, u, q, lce, W):
-    """Evaluate everything at q into W; returns the _evaluate status."""
+def _eval_at(G, P, LM, u, q, lce, W, predict=False):
+    """Evaluate everything at q into W; returns the _evaluate status. predict: lce is the
+    last evaluation's (into this W), so its muscle tangent predicts the new one."""
     F, dFdl, dFdu, l, J, T, T0, hand, R, jh = W[:10]
-    st = _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jh, R, True)
+    st = _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jh, R, True, W[19],
+                   W[20], predict)
     T[0], T[1] = _fixed_force_torque(J, T0, F)
     return st
 
@@ -379,7 +397,7 @@ def _solve(G, P, LM, u, q, lce, have_kg, opts, W):
     fl[0] = 0
     fl[1] = 0
     for it in range(max_iter):
-        st = _eval_at(G, P, LM, u, q, lce, W)
+        st = _eval_at(G, P, LM, u, q, lce, W, it > 0)
         if st != 0:
             return _NONPHYSICAL, it
         fresh = False
@@ -523,8 +541,8 @@ def _finish(G, P, LM, u, q, lce, opts, W, out_f, out_R, out_hand, out_K, out_dq,
 @_njit
 def _batch(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid,
            bias, passive, site_xpos, hand_id, jacp, jacr, native, gi, gf, gw, P, LM, U, u0,
-           q_start, lce_start, Q_init, mode, opts, cont, Q, LCE, FM, RES, HAND, KS, DQ, DH, ENG,
-           STATUS, FOLDS, ITER):
+           q_start, lce_start, Q_init, mode, opts, cont, Q, LCE, FM, RES, HAND, KS, EIG, DQ, DH,
+           ENG, STATUS, FOLDS, ITER):
     """Rest postures of every row of U (see rest_postures). The MuJoCo handles come as separate
     arguments (numba's dispatcher types a tuple argument in Python, slowly, on every call)."""
     G = (mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid,
@@ -557,14 +575,44 @@ def _batch(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_
         STATUS[i] = st if st != 0 else s2
         FOLDS[i] = folds
         ITER[i] = its
+        # eigenvalues of the symmetric 2 x 2 stiffness in closed form (ascending)
+        a, b, c = KS[i, 0, 0], KS[i, 0, 1], KS[i, 1, 1]
+        mean = 0.5 * (a + c)
+        rad = math.sqrt(0.25 * (a - c) * (a - c) + b * b)
+        EIG[i, 0] = mean - rad
+        EIG[i, 1] = mean + rad
+
+
+@_njit
+def _nearest_seed(x, UK, QK, DK, best, out):
+    """Scan the known solutions (UK, QK, DK) for the nearest to x (squared distance below
+    best[0], first of ties); on a hit, out = its q plus the first-order step DK (x - u)."""
+    n = x.shape[0]
+    for r in range(UK.shape[0]):
+        d = 0.0
+        for j in range(n):
+            e = x[j] - UK[r, j]
+            d += e * e
+        if d < best[0]:
+            best[0] = d
+            s0 = 0.0
+            s1 = 0.0
+            for j in range(n):
+                e = x[j] - UK[r, j]
+                s0 += DK[r, 0, j] * e
+                s1 += DK[r, 1, j] * e
+            out[0], out[1], out[2], out[3] = QK[r, 0], QK[r, 1], s0, s1
 
 
 @_njit
 def _local_hands(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx,
                  tid, bias, passive, site_xpos, hand_id, jacp, jacr, native, gi, gf, gw, P, LM, U,
-                 Q_init, opts, HAND, DH, OK, QOUT, DQ):
-    """Local solves from Q_init: only the rest hand, its derivative and whether the rest
-    posture is converged, physical and stable (the constraint callbacks of the optimiser)."""
+                 Q_init, UA, QA, DA, UB, QB, DB, max_pred, opts, HAND, DH, OK, QOUT, DQ):
+    """Local solves: only the rest hand, its derivative and whether the rest posture is
+    converged, physical and stable (the constraint callbacks of the optimiser). Each row starts
+    from Q_init, or if Q_init has no rows, from the nearest of the known solutions (UA, QA, DA)
+    then (UB, QB, DB) (stimulation, rest posture, dq/du) moved along its derivative when that
+    step is at most max_pred long."""
     G = (mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len, ten_j, jidx, tid,
          bias, passive, site_xpos, hand_id, jacp, jacr, native, gi, gf, gw)
     n = P.shape[0]
@@ -575,8 +623,19 @@ def _local_hands(mp, dp, f_kin, f_com, f_ten, f_rne, f_pas, f_jac, qpos, ten_len
     res = np.empty(2)
     ks = np.empty((2, 2))
     eng = np.empty(2, dtype=np.int64)
+    best = np.empty(1)
+    seed = np.empty(4)
     for i in range(U.shape[0]):
-        q[0], q[1] = Q_init[i, 0], Q_init[i, 1]
+        if Q_init.shape[0]:
+            q[0], q[1] = Q_init[i, 0], Q_init[i, 1]
+        else:
+            best[0] = np.inf
+            seed[:] = 0.0
+            _nearest_seed(U[i], UA, QA, DA, best, seed)
+            _nearest_seed(U[i], UB, QB, DB, best, seed)
+            if math.sqrt(seed[2] * seed[2] + seed[3] * seed[3]) > max_pred:
+                seed[2] = seed[3] = 0.0
+            q[0], q[1] = seed[0] + seed[2], seed[1] + seed[3]
         for j in range(n):
             lce[j] = -1.0
         st, _its = _solve(G, P, LM, U[i], q, lce, False, opts, W)
@@ -623,7 +682,8 @@ def limit_table(m: mujoco.MjModel) -> np.ndarray:
 
 
 class _Solver:
-    """Per-model compiled solver state: a private MjData, parameter and limit tables."""
+    """Per-model compiled solver state: the compiled statics (or, where they do not cover the
+    model, a private MjData for MuJoCo's own), parameter and limit tables."""
 
     def __init__(self, model: ArmModel):
         m = copy.copy(model.mj_model)
@@ -656,6 +716,17 @@ class _Solver:
                   d.ten_J, self.jidx, np.ascontiguousarray(model.tendon_ids, dtype=np.int64),
                   self.bias, d.qfrc_passive, d.site_xpos, int(model.hand_site_id), self.jacp,
                   self.jacr, g.supported, g.gi, g.gf, g.gw)
+
+    @contextlib.contextmanager
+    def mujoco_path(self):
+        """Within the block, MuJoCo's own position stages instead of the compiled statics
+        (for comparisons and benchmarks; the default is the compiled path where supported)."""
+        native = self.G
+        self.G = native[:19] + (False,) + native[20:]
+        try:
+            yield self
+        finally:
+            self.G = native
 
 
 _SOLVERS: dict[str, _Solver] = {}
@@ -773,6 +844,46 @@ def _check_u(model: ArmModel, U) -> np.ndarray:
     return np.ascontiguousarray(np.atleast_2d(arr))
 
 
+_DEFAULT_OPTIONS = RestOptions()
+
+
+@functools.lru_cache(maxsize=64)
+def _option_arrays(opts: RestOptions) -> tuple[np.ndarray, np.ndarray]:
+    """The kernels' option vectors of a RestOptions (read-only; built once per options)."""
+    if opts.method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {opts.method!r}")
+    o = np.array([opts.tol, opts.fd_step, opts.max_step, float(opts.max_iter)])
+    c = np.array([opts.ds, opts.du, opts.fold_jump])
+    o.flags.writeable = False
+    c.flags.writeable = False
+    return o, c
+
+
+def _solve_rows(model: ArmModel, U: np.ndarray, q_init, options: RestOptions | None) -> dict:
+    """The kernel's outputs for the checked stimulations U (m, n)."""
+    opts = _DEFAULT_OPTIONS if options is None else options
+    o, c = _option_arrays(opts)
+    s = _solver(model)
+    m_rows, n = U.shape
+    if q_init is None:
+        mode = METHODS[opts.method]
+        Q_init = np.zeros((m_rows, 2))
+    else:
+        mode = _MODE_LOCAL
+        Q_init = np.ascontiguousarray(np.broadcast_to(np.asarray(q_init, float), (m_rows, 2)))
+        if not np.isfinite(Q_init).all():
+            raise ValueError("q_init must be finite")
+    out = dict(Q=np.empty((m_rows, 2)), LCE=np.empty((m_rows, n)), FM=np.empty((m_rows, n)),
+               RES=np.empty((m_rows, 2)), HAND=np.empty((m_rows, 2)),
+               KS=np.empty((m_rows, 2, 2)), EIG=np.empty((m_rows, 2)),
+               DQ=np.empty((m_rows, 2, n)), DH=np.empty((m_rows, 2, n)),
+               ENG=np.empty((m_rows, 2), dtype=np.int64), STATUS=np.empty(m_rows, np.int64),
+               FOLDS=np.empty(m_rows, np.int64), ITER=np.empty(m_rows, np.int64))
+    _batch(*s.G, s.P, s.LM, U, s.u0, s.q_start, s.lce_start, Q_init, mode, o, c,
+           *out.values())
+    return out
+
+
 def rest_postures(model: ArmModel, U, *, q_init=None, options: RestOptions | None = None
                   ) -> RestPostures:
     """Rest postures of the stimulations U (m, n): the batched :func:`rest_posture`.
@@ -788,30 +899,8 @@ def rest_postures(model: ArmModel, U, *, q_init=None, options: RestOptions | Non
         options: numerical settings (:class:`RestOptions`).
     """
     U = _check_u(model, U)
-    opts = RestOptions() if options is None else options
-    s = _solver(model)
-    m_rows, n = U.shape
-    if opts.method not in METHODS:
-        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {opts.method!r}")
-    mode = METHODS[opts.method] if q_init is None else _MODE_LOCAL
-    Q_init = (np.zeros((m_rows, 2)) if q_init is None
-              else np.ascontiguousarray(np.broadcast_to(np.asarray(q_init, float), (m_rows, 2))))
-    if not np.all(np.isfinite(Q_init)):
-        raise ValueError("q_init must be finite")
-    o = np.array([opts.tol, opts.fd_step, opts.max_step, float(opts.max_iter)])
-    c = np.array([opts.ds, opts.du, opts.fold_jump])
-    out = dict(Q=np.zeros((m_rows, 2)), LCE=np.zeros((m_rows, n)), FM=np.zeros((m_rows, n)),
-               RES=np.zeros((m_rows, 2)),
-               HAND=np.zeros((m_rows, 2)), KS=np.zeros((m_rows, 2, 2)),
-               DQ=np.zeros((m_rows, 2, n)), DH=np.zeros((m_rows, 2, n)),
-               ENG=np.zeros((m_rows, 2), dtype=np.int64), STATUS=np.zeros(m_rows, np.int64),
-               FOLDS=np.zeros(m_rows, np.int64), ITER=np.zeros(m_rows, np.int64))
-    _batch(*s.G, s.P, s.LM, U, s.u0, s.q_start, s.lce_start, Q_init, mode, o, c,
-           *out.values())
-    K = out["KS"]  # symmetric 2 x 2: eigenvalues in closed form
-    mean = 0.5 * (K[:, 0, 0] + K[:, 1, 1])
-    rad = np.sqrt(0.25 * (K[:, 0, 0] - K[:, 1, 1]) ** 2 + K[:, 0, 1] ** 2)
-    eig = np.stack([mean - rad, mean + rad], axis=1)
+    out = _solve_rows(model, U, q_init, options)
+    eig = out["EIG"]
     status = out["STATUS"]
     return RestPostures(
         u=U.copy(), q=out["Q"], hand=out["HAND"], l_ce=out["LCE"],
@@ -821,22 +910,39 @@ def rest_postures(model: ArmModel, U, *, q_init=None, options: RestOptions | Non
         dq_du=out["DQ"], dhand_du=out["DH"], iterations=out["ITER"])
 
 
-def local_rest_hands(model: ArmModel, U: np.ndarray, q_init: np.ndarray) -> tuple:
+def local_rest_hands(model: ArmModel, U: np.ndarray, q_init: np.ndarray | None = None, *,
+                     known: tuple | None = None, max_prediction: float = 0.2) -> tuple:
     """(hand (m, 2), dhand/du (m, 2, n), ok (m,), q (m, 2), dq/du (m, 2, n)) of local solves
-    from q_init (m, 2).
+    from q_init (m, 2), or from the nearest known solution.
 
     The lean form of ``rest_postures(model, U, q_init=q_init)`` for callbacks called very often
-    (the optimiser's constraints): U and q_init must be valid float arrays (not checked)."""
+    (the optimiser's constraints): U and q_init must be valid float arrays (not checked).
+
+    Args:
+        known: instead of q_init, two sets of known solutions ((U_a, Q_a, D_a), (U_b, Q_b,
+            D_b)) of stimulations (k, n), rest postures (k, 2) and dq/du (k, 2, n): each row
+            starts from the nearest (squared distance in u; the first of ties, set a before b)
+            moved along its derivative, that step dropped when longer than max_prediction.
+    """
     s = _solver(model)
-    m_rows = U.shape[0]
+    m_rows, n = U.shape[0], s.P.shape[0]
     hand = np.empty((m_rows, 2))
-    dh = np.empty((m_rows, 2, s.P.shape[0]))
+    dh = np.empty((m_rows, 2, n))
     ok = np.empty(m_rows, dtype=np.bool_)
     q = np.empty((m_rows, 2))
-    dq = np.empty((m_rows, 2, s.P.shape[0]))
-    _local_hands(*s.G, s.P, s.LM, np.ascontiguousarray(U, dtype=float),
-                 np.ascontiguousarray(q_init, dtype=float), s.opts, hand, dh, ok, q, dq)
+    dq = np.empty((m_rows, 2, n))
+    if known is None:
+        (UA, QA, DA), (UB, QB, DB) = _NO_KNOWN, _NO_KNOWN
+        Q0 = np.ascontiguousarray(q_init, dtype=float)
+    else:
+        (UA, QA, DA), (UB, QB, DB) = known
+        Q0 = _NO_KNOWN[1]
+    _local_hands(*s.G, s.P, s.LM, np.ascontiguousarray(U, dtype=float), Q0, UA, QA, DA, UB, QB,
+                 DB, float(max_prediction), s.opts, hand, dh, ok, q, dq)
     return hand, dh, ok, q, dq
+
+
+_NO_KNOWN = (np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((0, 2, 0)))
 
 
 def rest_posture(model: ArmModel, u, *, q_init=None, options: RestOptions | None = None
@@ -856,8 +962,20 @@ def rest_posture(model: ArmModel, u, *, q_init=None, options: RestOptions | None
     if u.ndim != 1:
         raise ValueError(f"rest_posture takes one stimulation of shape ({model.n_muscles},); "
                          "use rest_postures for several")
+    U = _check_u(model, u)
     qi = None if q_init is None else np.asarray(q_init, float).reshape(1, 2)
-    return rest_postures(model, u[None], q_init=qi, options=options)[0]
+    out = _solve_rows(model, U, qi, options)
+    # the row of rest_postures(...)[0], without building the batch first
+    eig = out["EIG"][0]
+    status = int(out["STATUS"][0])
+    l_ce = out["LCE"][0]
+    return RestPosture(
+        u=U[0].copy(), q=out["Q"][0], hand=out["HAND"][0], l_ce=l_ce,
+        lam=l_ce / model.params["l_CEopt"], f_mtu=out["FM"][0], residual=out["RES"][0],
+        converged=status != _NOT_CONVERGED, physical=status != _NONPHYSICAL,
+        limit=out["ENG"][0], stiffness=eig, stable=bool(eig[0] > 0.0),
+        fold=bool(out["FOLDS"][0] > 0), dq_du=out["DQ"][0], dhand_du=out["DH"][0],
+        iterations=int(out["ITER"][0]))
 
 
 def limit_torque(model: ArmModel, q) -> np.ndarray:

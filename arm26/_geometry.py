@@ -50,6 +50,10 @@ import numpy as np
 __all__ = ["Geometry", "geometry_model", "evaluate", "wrap"]
 
 _njit = numba.njit(cache=True, error_model="numpy")
+# small kernels that take tuples or arrays, inlined into their callers at numba's level: a call
+# through numba's convention passes every array as a struct and counts references to those
+# taken out of tuples, which cost the solver about a tenth of its time
+_inline = numba.njit(cache=True, error_model="numpy", inline="always")
 
 _MINVAL = 1e-15  # MuJoCo's mjMINVAL
 _JNT_SLIDE, _JNT_HINGE = int(mujoco.mjtJoint.mjJNT_SLIDE), int(mujoco.mjtJoint.mjJNT_HINGE)
@@ -265,7 +269,7 @@ def geometry_model(m: mujoco.MjModel, tendon_ids, hand_site: int) -> Geometry:
 # ---------------------------------------------------------------------------------------------
 
 
-@_njit
+@_inline
 def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
     return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
             a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
@@ -273,7 +277,7 @@ def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
             a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
 
 
-@_njit
+@_inline
 def _qrot(q0, q1, q2, q3, v0, v1, v2):
     """Rotate v by the unit quaternion q: v + 2 w (u x v) + 2 u x (u x v), u = (q1, q2, q3)."""
     c0 = q2 * v2 - q3 * v1
@@ -285,7 +289,7 @@ def _qrot(q0, q1, q2, q3, v0, v1, v2):
     return (v0 + 2.0 * (q0 * c0 + d0), v1 + 2.0 * (q0 * c1 + d1), v2 + 2.0 * (q0 * c2 + d2))
 
 
-@_njit
+@_inline
 def _qnormalize(q0, q1, q2, q3):
     n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
     if n < _MINVAL:
@@ -295,7 +299,7 @@ def _qnormalize(q0, q1, q2, q3):
     return q0, q1, q2, q3
 
 
-@_njit
+@_inline
 def _quat2mat(q0, q1, q2, q3, out, o):
     """The rotation matrix of q, row-major into out[o:o + 9]."""
     q00, q01, q02, q03 = q0 * q0, q0 * q1, q0 * q2, q0 * q3
@@ -312,7 +316,7 @@ def _quat2mat(q0, q1, q2, q3, out, o):
     out[o + 7] = 2.0 * (q23 + q01)
 
 
-@_njit
+@_inline
 def _frame_point(gw, b, gi, p, po, out, oo):
     """out[oo:oo + 3] = xpos[b] + xmat[b] p[po:po + 3] (a point fixed in body b)."""
     xp = gi[_O_XPOS] + 3 * b
@@ -422,13 +426,13 @@ def _kinematics(gi, gf, gw, q, k):
 # ---------------------------------------------------------------------------------------------
 
 
-@_njit
+@_inline
 def _angle(ax, ay, bx, by):
     """Signed angle from a to b (2-D, as seen from the origin), in [-pi, pi]."""
     return math.atan2(ax * by - ay * bx, ax * bx + ay * by)
 
 
-@_njit
+@_inline
 def _wrap_circle(x0, y0, x1, y1, has_side, sx, sy, radius):
     """Wrap of the 2-D path (x0, y0) -> (x1, y1) around the circle of the given radius at the
     origin -> (arc length or -1 for no wrap, tangent point 0 (x, y), tangent point 1 (x, y)).
@@ -461,11 +465,14 @@ def _wrap_circle(x0, y0, x1, y1, has_side, sx, sy, radius):
         elif c0s < 0.0 and cs1 < 0.0 and -c01 < 0.0:
             turns = -1
     if turns == 0:
-        # winding like the segment: no wrap if the segment clears the disk
-        a = min(max(-(dx * x0 + dy * y0) / dd, 0.0), 1.0)
-        cx = x0 + a * dx
-        cy = y0 + a * dy
-        if cx * cx + cy * cy >= sqr:
+        # winding like the segment: no wrap if the segment clears the disk (its nearest point
+        # to the centre is an end point, or the line's distance from the centre, |p0 x d| /
+        # |d|, is at least the radius)
+        t = -(dx * x0 + dy * y0)
+        if t <= 0.0 or t >= dd:
+            return -1.0, 0.0, 0.0, 0.0, 0.0
+        cr = x0 * dy - y0 * dx
+        if cr * cr >= sqr * dd:
             return -1.0, 0.0, 0.0, 0.0, 0.0
         ccw = c01 > 0.0
     else:
@@ -569,8 +576,11 @@ def _wrap(gw, ox0, ox1, ogp, ogm, radius, cylinder, has_side, oside):
     d0 = e0 * t1x + f0 * t1y
     d1 = e1 * t1x + f1 * t1y
     d2 = e2 * t1x + f2 * t1y
-    if cylinder and a2 == b2:
-        c2 = d2 = a2  # a planar wrap: the general form below gives exactly this
+    dz = b2 - a2
+    if cylinder and dz * dz <= 1e-30 * (sqa + sqb):
+        # a planar wrap (the end points level along the axis to rounding): the helix below
+        # would move the tangent points by at most |dz| <= 1e-15 |p| and leave the length
+        c2 = d2 = a2
     elif cylinder:
         # the helix: heights interpolated along the unrolled path
         L0 = math.sqrt((a0 - c0) ** 2 + (a1 - c1) ** 2)
@@ -594,7 +604,7 @@ def _wrap(gw, ox0, ox1, ogp, ogm, radius, cylinder, has_side, oside):
 # ---------------------------------------------------------------------------------------------
 
 
-@_njit
+@_inline
 def _segment(gi, gw, b0, b1, p0, p1, p2, q0, q1, q2, scale, oj, moment):
     """The length of the straight segment from p (fixed in body b0) to q (fixed in body b1),
     and if moment, gw[oj:oj + nv] += scale (jac(q, b1) - jac(p, b0))^T (q - p) / |q - p|: its
@@ -772,7 +782,7 @@ def _gravity_springs(gi, gf, gw, q, T0):
                 T0[v] -= k * (q[qa] - gf[o_qs + qa])
 
 
-@_njit
+@_inline
 def _statics_mode(gi, gw, q):
     """What to recompute at q, from the q of the last evaluation (stored in gw, then set to
     q): -1 everything, -2 nothing (the same q), k >= 0 what dof k moves (q differs from the

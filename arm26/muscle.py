@@ -488,8 +488,14 @@ def _muscle_static(l_mtu, u, p, guess):
     """Static CE length by safeguarded Newton on [0, l_MTU] from ``guess`` (Brent of
     muscle.py without one) -> (l_CE, F, dF/dl_MTU, dF/du, dl_CE/dl_MTU)."""
     if not (guess > 0.0 and guess < l_mtu):
-        # no warm start: the tendon about 2 % stretched is close for most states (Newton below
-        # then converges in a few steps; Brent of muscle.py if that leaves the bracket)
+        # no warm start: the SEE stretched to carry the CE's force at its optimal length
+        f = _hatze(u, 1.0, p) * p[F_MAX]
+        if f < p[DF_SEE0]:
+            l_see = p[L_SEE0] + (f / p[K_SEENL]) ** (1.0 / p[NU_SEE])
+        else:
+            l_see = p[L_SEENLL] + (f - p[DF_SEE0]) / p[K_SEEL]
+        guess = l_mtu - l_see
+    if not (guess > 0.0 and guess < l_mtu):
         guess = l_mtu - 1.02 * p[L_SEE0]
     if not (guess > 0.0 and guess < l_mtu):
         x = _static_l_ce(l_mtu, u, -1.0, p)

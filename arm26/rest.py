@@ -64,6 +64,10 @@ __all__ = ["RestPosture", "RestPostures", "rest_posture", "rest_postures", "rest
            "limit_torque", "RestOptions"]
 
 _njit = numba.njit(cache=True, error_model="numpy")
+# small kernels that take tuples or arrays, inlined into their callers at numba's level: a call
+# through numba's convention passes every array as a struct and counts references to those
+# taken out of tuples, which cost the solver about a tenth of its time
+_inline = numba.njit(cache=True, error_model="numpy", inline="always")
 
 
 # MuJoCo's C functions are called through their addresses (plain integers), not as ctypes
@@ -160,7 +164,7 @@ class RestOptions:
 # ---------------------------------------------------------------------------------------------
 
 
-@_njit
+@_inline
 def _impedance(r, L):
     """MuJoCo's solimp impedance of a constraint at distance r past its margin."""
     dmin = min(max(L[_LM_DMIN], _MINIMP), _MAXIMP)
@@ -178,7 +182,7 @@ def _impedance(r, L):
     return dmin + y * (dmax - dmin)
 
 
-@_njit
+@_inline
 def _limit_one(r, LM, j):
     """Force (>= 0) of one limit row of joint j at distance r - margin < 0, at zero
     velocity/accel."""
@@ -186,7 +190,7 @@ def _limit_one(r, LM, j):
     return -LM[j, _LM_K] * imp * imp * r / ((1.0 - imp) * LM[j, _LM_W])
 
 
-@_njit
+@_inline
 def _limit_joint(x, LM, j):
     """Joint-limit torque at rest of joint j at angle x, and -1 (lower limit engaged), +1
     (upper) or 0 (free)."""
@@ -212,7 +216,7 @@ def _limit_torque(q, LM, tau, engaged):
         tau[j], engaged[j] = _limit_joint(q[j], LM, j)
 
 
-@_njit
+@_inline
 def _limit_stiffness(x, LM, j, h):
     """-d tau_limit / dq of joint j at angle x by central differences of the scalar limit law
     (the limit torque of a joint depends on its own angle only)."""
@@ -221,7 +225,7 @@ def _limit_stiffness(x, LM, j, h):
     return -(tp - tm) / (2.0 * h)
 
 
-@_njit
+@_inline
 def _geometry(G, q, l, J, T0, hand, jhand, want):
     """The position stages at rest at q: muscle tendon lengths l and Jacobian J = dl/dq
     (n, 2), T0 = -G + tau_passive, the hand (x, z) and, if want, its Jacobian (2, 2); by the
@@ -259,7 +263,7 @@ def _geometry(G, q, l, J, T0, hand, jhand, want):
             jhand[1, i] = jacp[2, i]
 
 
-@_njit
+@_inline
 def _fixed_force_torque(J, T0, F):
     """-J^T F + T0 (muscle torque at fixed forces plus gravity and springs), as two scalars."""
     t0 = T0[0]
@@ -270,7 +274,7 @@ def _fixed_force_torque(J, T0, F):
     return t0, t1
 
 
-@_njit
+@_inline
 def _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jhand, R, want_jac, lprev,
               dlce, predict):
     """Residual R(q, u) at q; updates the muscle states (lce warm start) in place.
@@ -296,7 +300,7 @@ def _evaluate(G, P, LM, u, q, lce, F, dFdl, dFdu, l, J, T0, hand, jhand, R, want
     return status
 
 
-@_njit
+@_inline
 def _geometric_stiffness(G, P, q, F, T, h, Kg, W):
     """Kg = -d(-J^T F + T0)/dq at fixed muscle forces F (tendon geometry, gravity, springs) by
     forward differences from T = -J^T F + T0 at q; the geometry has no solver noise, so
@@ -314,7 +318,7 @@ def _geometric_stiffness(G, P, q, F, T, h, Kg, W):
         Kg[1, k] = -(tp1 - T[1]) / h
 
 
-@_njit
+@_inline
 def _assemble(Kg, J, dFdl, LM, q, K):
     """K = -dR/dq = Kg + J^T diag(dF/dl) J (analytic muscle stiffness) + limit stiffness,
     symmetrised (a gradient field has a symmetric Jacobian; this drops the FD asymmetry)."""
@@ -332,7 +336,7 @@ def _assemble(Kg, J, dFdl, LM, q, K):
     K[1, 0] = s
 
 
-@_njit
+@_inline
 def _eig2(K):
     """Eigenvalues (ascending) of a symmetric 2x2 matrix."""
     m = 0.5 * (K[0, 0] + K[1, 1])
@@ -340,7 +344,7 @@ def _eig2(K):
     return m - d, m + d
 
 
-@_njit
+@_inline
 def _descent_step(K, R, max_step):
     """dq = (K + mu I)^{-1} R with mu making K + mu I positive definite (a descent step on V,
     R = -dV/dq), scaled to at most max_step."""
@@ -372,7 +376,7 @@ def _new_work(n):
             np.zeros(2), np.zeros(n), np.zeros(n))
 
 
-@_njit
+@_inline
 def _eval_at(G, P, LM, u, q, lce, W, predict=False):
     """Evaluate everything at q into W; returns the _evaluate status. predict: lce is the
     last evaluation's (into this W), so its muscle tangent predicts the new one."""
@@ -831,17 +835,29 @@ class RestPostures:
                               for f in self.__dataclass_fields__})
 
 
+@_njit
+def _in_unit_box(U):
+    """Whether every entry of U (m, n) lies in [0, 1] (False for NaN)."""
+    for i in range(U.shape[0]):
+        for j in range(U.shape[1]):
+            x = U[i, j]
+            if not (0.0 <= x <= 1.0):
+                return False
+    return True
+
+
 def _check_u(model: ArmModel, U) -> np.ndarray:
     arr = np.asarray(U, dtype=float)
     n = model.n_muscles
     if arr.ndim not in (1, 2) or arr.shape[-1] != n:
         raise ValueError(f"u must have {n} entries per stimulation (one per muscle: "
                          f"{', '.join(model.muscle_names)}), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("u must be finite (got NaN or inf)")
-    if arr.size and (arr.min() < 0.0 or arr.max() > 1.0):
+    out = np.ascontiguousarray(arr.reshape(-1, n))
+    if not _in_unit_box(out):  # then say what is wrong
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("u must be finite (got NaN or inf)")
         raise ValueError(f"u must lie in [0, 1], got values in [{arr.min():g}, {arr.max():g}]")
-    return np.ascontiguousarray(np.atleast_2d(arr))
+    return out
 
 
 _DEFAULT_OPTIONS = RestOptions()
@@ -870,7 +886,10 @@ def _solve_rows(model: ArmModel, U: np.ndarray, q_init, options: RestOptions | N
         Q_init = np.zeros((m_rows, 2))
     else:
         mode = _MODE_LOCAL
-        Q_init = np.ascontiguousarray(np.broadcast_to(np.asarray(q_init, float), (m_rows, 2)))
+        Q_init = np.asarray(q_init, float)
+        if Q_init.shape != (m_rows, 2):
+            Q_init = np.broadcast_to(Q_init, (m_rows, 2))
+        Q_init = np.ascontiguousarray(Q_init)
         if not np.isfinite(Q_init).all():
             raise ValueError("q_init must be finite")
     out = dict(Q=np.empty((m_rows, 2)), LCE=np.empty((m_rows, n)), FM=np.empty((m_rows, n)),

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.optimize import minimize
 
@@ -99,6 +100,7 @@ class FeasibleSet:
         self.task = task
         self.tol = tol
         self.n = model.n_muscles
+        self._target = np.ascontiguousarray(np.resize(np.asarray(self.target, float), 2))
 
     # -- the miss and its gradient -------------------------------------------------------------
 
@@ -136,15 +138,14 @@ class FeasibleSet:
     def _constraint_from(self, R: RestPostures) -> tuple[np.ndarray, np.ndarray]:
         return self._constraint_from_hands(R.hand, R.dhand_du, R.ok)
 
-    def _constraint_from_hands(self, hand, dhand, ok) -> tuple[np.ndarray, np.ndarray]:
-        c, dc = self._miss_from_hands(hand, dhand, ok)
-        if self.kind == "bar":
-            g = np.concatenate([c - self.tol, -c - self.tol], axis=1)
-            dg = np.concatenate([dc, -dc], axis=1)
-        else:
-            g = ((c * c).sum(axis=1, keepdims=True) - self.tol ** 2) / self.tol
-            dg = (2.0 * np.einsum("mk,mkn->mn", c, dc) / self.tol)[:, None, :]
-        return g, dg
+    def _constraint_from_hands(self, hand, dhand, ok, margin: float = 0.0
+                               ) -> tuple[np.ndarray, np.ndarray]:
+        """g + margin and dg from the rest hands (m, 2), their derivatives (m, 2, n) and the
+        ok flags (NaN rows where not ok): one compiled pass (the optimiser calls it per u)."""
+        return _task_rows(self.kind == "bar", np.ascontiguousarray(hand, dtype=float),
+                          np.ascontiguousarray(dhand, dtype=float),
+                          np.ascontiguousarray(ok, dtype=np.bool_), self._target,
+                          float(self.tol), float(self.tol) ** 2, float(margin))
 
     def feasible(self, U) -> np.ndarray:
         """Boolean mask: the continuation rest posture of each u fulfils the task."""
@@ -325,6 +326,71 @@ def feasible_set(model: ArmModel, task, tol: float = DEFAULT_TOL) -> FeasibleSet
     return FeasibleSet(model, task, tol)
 
 
+@numba.njit(cache=True, error_model="numpy")
+def _task_rows(bar, hand, dhand, ok, target, tol, tol2, margin):
+    """The constraint rows of FeasibleSet.constraint from the rest hands: bar g = (c - tol,
+    -c - tol) with c = x - x*, point g = (|c|^2 - tol^2) / tol; margin added to g, NaN rows
+    where the rest posture is not ok."""
+    m, n = dhand.shape[0], dhand.shape[2]
+    k = 2 if bar else 1
+    g = np.empty((m, k))
+    dg = np.empty((m, k, n))
+    for i in range(m):
+        if not ok[i]:
+            g[i, :] = np.nan
+            dg[i, :, :] = np.nan
+            continue
+        if bar:
+            c = hand[i, 0] - target[0]
+            g[i, 0] = (c - tol) + margin
+            g[i, 1] = (-c - tol) + margin
+            for j in range(n):
+                dg[i, 0, j] = dhand[i, 0, j]
+                dg[i, 1, j] = -dhand[i, 0, j]
+        else:
+            c0 = hand[i, 0] - target[0]
+            c1 = hand[i, 1] - target[1]
+            g[i, 0] = (c0 * c0 + c1 * c1 - tol2) / tol + margin
+            for j in range(n):
+                dg[i, 0, j] = 2.0 * (c0 * dhand[i, 0, j] + c1 * dhand[i, 1, j]) / tol
+    return g, dg
+
+
+class _Recent:
+    """The latest RECENT solutions of an ask (stimulation, rest posture, dq/du), oldest first,
+    as contiguous views of preallocated buffers (a window that slides along them)."""
+
+    def __init__(self, n: int, cap: int = 8 * RECENT):
+        self.u = np.empty((cap, n))
+        self.q = np.empty((cap, 2))
+        self.dq = np.empty((cap, 2, n))
+        self.start = self.count = 0
+
+    def views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a, b = self.start, self.start + self.count
+        return self.u[a:b], self.q[a:b], self.dq[a:b]
+
+    def push(self, U, Q, D) -> None:
+        """Append rows, keeping the last RECENT (as vstack([old, new])[-RECENT:] would)."""
+        m = len(U)
+        if m >= RECENT:
+            self.u[:RECENT], self.q[:RECENT] = U[-RECENT:], Q[-RECENT:]
+            self.dq[:RECENT] = D[-RECENT:]
+            self.start, self.count = 0, RECENT
+            return
+        if self.start + self.count + m > len(self.u):  # slide the window back to the front
+            a, b = self.start, self.start + self.count
+            self.u[:self.count], self.q[:self.count] = self.u[a:b].copy(), self.q[a:b].copy()
+            self.dq[:self.count] = self.dq[a:b].copy()
+            self.start = 0
+        e = self.start + self.count
+        self.u[e:e + m], self.q[e:e + m], self.dq[e:e + m] = U, Q, D
+        self.count += m
+        if self.count > RECENT:
+            self.start += self.count - RECENT
+            self.count = RECENT
+
+
 _POOLS: dict[tuple, tuple[np.ndarray, RestPostures]] = {}
 
 
@@ -392,9 +458,7 @@ class TaskConstraint:
         within an ask each evaluation also warm-starts from the latest ones (an SLSQP iterate
         is close to the one before), and this keeps an ask's results the same whether the run
         was resumed before it or not."""
-        self._recent_u = np.zeros((0, self.fs.n))
-        self._recent_q = np.zeros((0, 2))
-        self._recent_dq = np.zeros((0, 2, self.fs.n))
+        self._recent = _Recent(self.fs.n)
         self._memo: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
     def fun(self, X) -> tuple[np.ndarray, np.ndarray]:
@@ -402,13 +466,18 @@ class TaskConstraint:
         # within an ask a point evaluated again gets the same answer (a warm start from other
         # solutions could land in another basin of a multistable u)
         keys = [x.tobytes() for x in X]
-        todo = [i for i, k in enumerate(keys) if k not in self._memo]
+        memo = self._memo
+        todo = [i for i, k in enumerate(keys) if k not in memo]
+        if len(todo) == len(keys):  # all new (the usual case: one new u per call)
+            g, dg = self._evaluate(X)
+            for i, k in enumerate(keys):
+                memo[k] = (g[i], dg[i])
+            return g.copy(), dg.copy()
         if todo:
             g, dg = self._evaluate(X[todo])
             for j, i in enumerate(todo):
-                self._memo[keys[i]] = (g[j], dg[j])
-        return (np.array([self._memo[k][0] for k in keys]),
-                np.array([self._memo[k][1] for k in keys]))
+                memo[keys[i]] = (g[j], dg[j])
+        return (np.array([memo[k][0] for k in keys]), np.array([memo[k][1] for k in keys]))
 
     def _evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         _ = self.pool
@@ -417,16 +486,15 @@ class TaskConstraint:
         # is a small step: searched and solved in one compiled call
         hand, dh, ok, q, dq = local_rest_hands(
             self.fs.model, X, known=((self._anchor_u, self._anchor_q, self._anchor_dq),
-                                     (self._recent_u, self._recent_q, self._recent_dq)),
+                                     self._recent.views()),
             max_prediction=0.2)
-        keep = ok
-        self._recent_u = np.vstack([self._recent_u, X[keep]])[-RECENT:]
-        self._recent_q = np.vstack([self._recent_q, q[keep]])[-RECENT:]
-        self._recent_dq = np.concatenate([self._recent_dq, dq[keep]])[-RECENT:]
-        g, dg = self.fs._constraint_from_hands(hand, dh, ok)
+        if ok.all():
+            self._recent.push(X, q, dq)
+        else:
+            self._recent.push(X[ok], q[ok], dq[ok])
         # 1 um inside the band: the asked point's rest posture, solved afresh from the start
         # posture (to ~1e-9 m of this local solve), then still lies within tol
-        return g + MARGIN, dg
+        return self.fs._constraint_from_hands(hand, dh, ok, MARGIN)
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         if self.fresh:

@@ -291,6 +291,12 @@ def _check_int(name: str, value: Any, minimum: int) -> int:
     return int(value)
 
 
+def _check_bool(name: str, value: Any) -> bool:
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
 def _check_sim(sim: Mapping[str, Any] | None) -> dict:
     sim = dict(sim or {})
     unknown = sorted(set(sim) - set(_SIM_KEYS))
@@ -333,10 +339,12 @@ def _constraint_config(constraint: str, tol: float, pool: int, transform: str = 
 def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: int,
                  n_init: int, beta: float, restarts: int, seed: int, duration: float | None,
                  batch_size: int, chunk: int, sim: dict, cost_options: dict,
-                 constraint: dict) -> dict:
+                 constraint: dict, ard: bool = False) -> dict:
     settings: dict[str, Any] = {"seed": seed}
     if optimizer == "bo":
         settings.update(beta=beta, n_init=n_init, restarts=restarts, batch_size=batch_size)
+        if ard:  # recorded only when on, so the paper's runs keep their exact configuration
+            settings["ard"] = True
     else:
         settings.update(chunk=chunk)
     return {
@@ -376,7 +384,7 @@ def _make_optimizer(config: dict, n_muscles: int, tc=None):
     if config["optimizer"] == "bo":
         return optim.BayesianOptimizer(bounds, seed=s["seed"], beta=s["beta"],
                                        n_init=s["n_init"], restarts=s["restarts"],
-                                       constraints=cons)
+                                       ard=s.get("ard", False), constraints=cons)
     return optim.RandomSearch(bounds, seed=s["seed"], constraints=cons)
 
 
@@ -807,6 +815,7 @@ def run_experiment(
     tol: float = DEFAULT_TOL,
     pool: int = DEFAULT_POOL,
     transform: str = "log",
+    ard: bool = False,
 ) -> RunResult:
     """Run one optimisation (module docstring) and record it; returns a :class:`RunResult`.
 
@@ -818,6 +827,7 @@ def run_experiment(
         optimizer: ``"bo"`` (GP-UCB) or ``"random"`` (uniform random testing).
         iters, n_init: the budget is ``n_init + iters`` episodes (paper: 10 + 600).
         beta, restarts: UCB weight and acquisition restarts (BO only; paper: 0.01, 30).
+        ard: BO only: one GP length scale per muscle instead of the paper's single one.
         seed: seeds the optimiser (the simulations are deterministic).
         duration: None (free: each movement runs until rest) or a fixed duration [s].
         out_dir: folder of the run file, named by :func:`default_stem` (unless ``path``).
@@ -859,7 +869,8 @@ def run_experiment(
     task = PointToManifold.for_model(model) if task is None else task
     config = _make_config(model, task, key, optimizer, iters, n_init, beta, restarts, seed,
                           duration, batch_size, chunk, _check_sim(sim), dict(cost_options or {}),
-                          _constraint_config(constraint, tol, pool, transform))
+                          _constraint_config(constraint, tol, pool, transform),
+                          ard=_check_bool("ard", ard))
     json.loads(_dumps(config))  # JSON-able, else TypeError now rather than mid-run
     if resume is not None:
         return _execute(model, task, config, Path(resume), progress, fsync, resume=True)

@@ -44,7 +44,7 @@ TASKS = ("manifold", "point")
 DEFAULTS: dict[str, Any] = {"cost": "je", "optimizer": "bo", "iters": 600, "init": 10,
                             "beta": 0.01, "restarts": 30, "seed": 0, "task": "manifold",
                             "duration": "free", "batch": 1, "constraint": "task",
-                            "tol": 0.005}
+                            "tol": 0.005, "ard": False}
 #: Figures written per run: file suffix -> what it shows.
 FIGURES = {"paths": "five best hand paths, bar and start posture",
            "speed": "tangential hand speed of the best",
@@ -74,6 +74,9 @@ def _parser() -> argparse.ArgumentParser:
     a("--init", type=int, help="initial uniform stimulations (default 10)")
     a("--beta", type=float, help="UCB weight beta (default 0.01)")
     a("--restarts", type=int, help="random restarts of the acquisition maximiser (default 30)")
+    a("--ard", action="store_true", default=None,
+      help="BO: one GP length scale per muscle (automatic relevance determination) instead of "
+      "the paper's single one")
     a("--seed", type=int, help="optimiser seed (default 0)")
     a("--batch", type=int, help="BO points per iteration (default 1, the paper; >1 uses the "
       "constant-liar batch and simulates each batch together)")
@@ -221,7 +224,7 @@ def _jobs_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -
              "sim": sim, "model": args.model, "out": args.out, "resume": None,
              "figures": not args.no_figures,
              "cost_options": {} if args.weight is None else {"weight": args.weight},
-             "constraint": args.constraint, "tol": args.tol}
+             "constraint": args.constraint, "tol": args.tol, "ard": args.ard}
             for key in _cost_keys(args.cost, parser)]
 
 
@@ -232,6 +235,7 @@ _RECORDED = {
     "init": lambda c: c["n_init"],
     "beta": lambda c: c["optimizer_settings"].get("beta"),
     "restarts": lambda c: c["optimizer_settings"].get("restarts"),
+    "ard": lambda c: c["optimizer_settings"].get("ard", False),
     "seed": lambda c: c["seed"],
     "batch": lambda c: c["optimizer_settings"].get("batch_size"),
     "weight": lambda c: (c.get("cost_options") or {}).get("weight", 0.01),
@@ -477,7 +481,7 @@ def run_job(job: dict, progress: Callable | None = None) -> dict:
             batch_size=job["batch_size"], cost_options=job.get("cost_options"), path=path,
             resume=path if path is not None and Path(path).exists() else None,
             constraint=job.get("constraint") or "task",
-            tol=job.get("tol") or 0.005)
+            tol=job.get("tol") or 0.005, ard=bool(job.get("ard")))
     stem = result.path.resolve().with_suffix("")
     outputs = {"mcap": str(result.path.resolve())}
     if job.get("figures", True):

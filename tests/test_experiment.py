@@ -445,3 +445,19 @@ def test_warnings_inside_a_run_are_recorded_not_leaked(default_model, tmp_path, 
         res = _run(default_model, tmp_path, iters=1, n_init=1)
     assert not [w for w in seen if "test warning" in str(w.message)]
     assert res.warnings == ["RuntimeWarning: test warning from the simulation"]
+
+
+def test_ard_is_recorded_and_used(default_model, tmp_path):
+    """--ard: recorded only when on (the paper's configuration is unchanged), honoured by the
+    optimiser and on resume, and it changes the proposals once the GP is fitted."""
+    plain = _run(default_model, tmp_path / "plain", iters=3, beta=1.0)
+    assert "ard" not in plain.config["optimizer_settings"]
+    ard = _run(default_model, tmp_path / "ard", iters=3, beta=1.0, ard=True)
+    assert ard.config["optimizer_settings"]["ard"] is True
+    np.testing.assert_array_equal(ard.U[:3], plain.U[:3])  # the same initial design
+    assert not np.array_equal(ard.U[3:], plain.U[3:])
+    short = _run(default_model, tmp_path / "short", iters=1, beta=1.0, ard=True)
+    res = resume_experiment(short.path, iters=3, fsync=False)
+    np.testing.assert_array_equal(res.U, ard.U)
+    with pytest.raises(ValueError, match="ard"):
+        _run(default_model, tmp_path / "bad", ard="yes")

@@ -297,6 +297,13 @@ def _check_bool(name: str, value: Any) -> bool:
     return bool(value)
 
 
+def _check_distance(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating) or not (
+            math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
 def _check_sim(sim: Mapping[str, Any] | None) -> dict:
     sim = dict(sim or {})
     unknown = sorted(set(sim) - set(_SIM_KEYS))
@@ -339,12 +346,15 @@ def _constraint_config(constraint: str, tol: float, pool: int, transform: str = 
 def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: int,
                  n_init: int, beta: float, restarts: int, seed: int, duration: float | None,
                  batch_size: int, chunk: int, sim: dict, cost_options: dict,
-                 constraint: dict, ard: bool = False) -> dict:
+                 constraint: dict, ard: bool = False, min_distance: float = 0.0) -> dict:
     settings: dict[str, Any] = {"seed": seed}
     if optimizer == "bo":
         settings.update(beta=beta, n_init=n_init, restarts=restarts, batch_size=batch_size)
-        if ard:  # recorded only when on, so the paper's runs keep their exact configuration
+        # recorded only when on, so the paper's runs keep their exact configuration
+        if ard:
             settings["ard"] = True
+        if min_distance > 0.0:
+            settings["min_distance"] = min_distance
     else:
         settings.update(chunk=chunk)
     return {
@@ -384,7 +394,9 @@ def _make_optimizer(config: dict, n_muscles: int, tc=None):
     if config["optimizer"] == "bo":
         return optim.BayesianOptimizer(bounds, seed=s["seed"], beta=s["beta"],
                                        n_init=s["n_init"], restarts=s["restarts"],
-                                       ard=s.get("ard", False), constraints=cons)
+                                       ard=s.get("ard", False),
+                                       min_distance=s.get("min_distance", 0.0),
+                                       constraints=cons)
     return optim.RandomSearch(bounds, seed=s["seed"], constraints=cons)
 
 
@@ -816,6 +828,7 @@ def run_experiment(
     pool: int = DEFAULT_POOL,
     transform: str = "log",
     ard: bool = False,
+    min_distance: float = 0.0,
 ) -> RunResult:
     """Run one optimisation (module docstring) and record it; returns a :class:`RunResult`.
 
@@ -828,6 +841,8 @@ def run_experiment(
         iters, n_init: the budget is ``n_init + iters`` episodes (paper: 10 + 600).
         beta, restarts: UCB weight and acquisition restarts (BO only; paper: 0.01, 30).
         ard: BO only: one GP length scale per muscle instead of the paper's single one.
+        min_distance: BO only: no proposal closer than this (Euclidean, in u) to an episode
+            already run (0: the paper's algorithm, which may repeat its incumbent).
         seed: seeds the optimiser (the simulations are deterministic).
         duration: None (free: each movement runs until rest) or a fixed duration [s].
         out_dir: folder of the run file, named by :func:`default_stem` (unless ``path``).
@@ -870,7 +885,8 @@ def run_experiment(
     config = _make_config(model, task, key, optimizer, iters, n_init, beta, restarts, seed,
                           duration, batch_size, chunk, _check_sim(sim), dict(cost_options or {}),
                           _constraint_config(constraint, tol, pool, transform),
-                          ard=_check_bool("ard", ard))
+                          ard=_check_bool("ard", ard),
+                          min_distance=_check_distance("min_distance", min_distance))
     json.loads(_dumps(config))  # JSON-able, else TypeError now rather than mid-run
     if resume is not None:
         return _execute(model, task, config, Path(resume), progress, fsync, resume=True)

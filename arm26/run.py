@@ -44,7 +44,8 @@ TASKS = ("manifold", "point")
 DEFAULTS: dict[str, Any] = {"cost": "je", "optimizer": "bo", "iters": 600, "init": 10,
                             "beta": 0.01, "restarts": 30, "seed": 0, "task": "manifold",
                             "duration": "free", "batch": 1, "constraint": "task",
-                            "tol": 0.005, "ard": False}
+                            "tol": 0.005, "ard": False,
+                            "min_distance": 0.0}
 #: Figures written per run: file suffix -> what it shows.
 FIGURES = {"paths": "five best hand paths, bar and start posture",
            "speed": "tangential hand speed of the best",
@@ -77,6 +78,10 @@ def _parser() -> argparse.ArgumentParser:
     a("--ard", action="store_true", default=None,
       help="BO: one GP length scale per muscle (automatic relevance determination) instead of "
       "the paper's single one")
+    a("--min-distance", type=float, metavar="DU",
+      help="BO: never propose a stimulation closer than DU (Euclidean, in u) to one already "
+      "run; default 0 (the paper's algorithm, which with beta 0.01 re-runs its incumbent for "
+      "most of the budget: docs/optim.md)")
     a("--seed", type=int, help="optimiser seed (default 0)")
     a("--batch", type=int, help="BO points per iteration (default 1, the paper; >1 uses the "
       "constant-liar batch and simulates each batch together)")
@@ -132,6 +137,9 @@ def _validate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None
         v = getattr(args, name)
         if v is not None and v < lo:
             parser.error(f"--{name} must be >= {lo}, got {v}")
+    if args.min_distance is not None and not (math.isfinite(args.min_distance)
+                                              and args.min_distance >= 0):
+        parser.error(f"--min-distance must be a finite number >= 0, got {args.min_distance}")
     if args.beta is not None and not (math.isfinite(args.beta) and args.beta >= 0):
         parser.error(f"--beta must be a finite number >= 0, got {args.beta}")
     if args.weight is not None and not (math.isfinite(args.weight) and args.weight >= 0):
@@ -224,7 +232,8 @@ def _jobs_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -
              "sim": sim, "model": args.model, "out": args.out, "resume": None,
              "figures": not args.no_figures,
              "cost_options": {} if args.weight is None else {"weight": args.weight},
-             "constraint": args.constraint, "tol": args.tol, "ard": args.ard}
+             "constraint": args.constraint, "tol": args.tol, "ard": args.ard,
+             "min_distance": args.min_distance}
             for key in _cost_keys(args.cost, parser)]
 
 
@@ -236,6 +245,7 @@ _RECORDED = {
     "beta": lambda c: c["optimizer_settings"].get("beta"),
     "restarts": lambda c: c["optimizer_settings"].get("restarts"),
     "ard": lambda c: c["optimizer_settings"].get("ard", False),
+    "min_distance": lambda c: c["optimizer_settings"].get("min_distance", 0.0),
     "seed": lambda c: c["seed"],
     "batch": lambda c: c["optimizer_settings"].get("batch_size"),
     "weight": lambda c: (c.get("cost_options") or {}).get("weight", 0.01),
@@ -481,7 +491,8 @@ def run_job(job: dict, progress: Callable | None = None) -> dict:
             batch_size=job["batch_size"], cost_options=job.get("cost_options"), path=path,
             resume=path if path is not None and Path(path).exists() else None,
             constraint=job.get("constraint") or "task",
-            tol=job.get("tol") or 0.005, ard=bool(job.get("ard")))
+            tol=job.get("tol") or 0.005, ard=bool(job.get("ard")),
+            min_distance=job.get("min_distance") or 0.0)
     stem = result.path.resolve().with_suffix("")
     outputs = {"mcap": str(result.path.resolve())}
     if job.get("figures", True):

@@ -345,7 +345,8 @@ def maximize_constrained(
     ftol: float = 1e-9,
     restore_steps: int = 30,
     margin: float = 1e-8,
-) -> ConstrainedMaxResult:
+    admissible: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> ConstrainedMaxResult | None:
     """Maximise ``fun`` over [0, 1]^d subject to ``con(u) <= 0`` from feasible ``starts``.
 
     ``fun(U, order)`` is vectorised like the UCB (order 0: values (m,); 1: values and gradients
@@ -365,8 +366,17 @@ def maximize_constrained(
        (feasible) start, ``restore_steps`` halvings, keeping the feasible side;
     4. the result is the best, by acquisition value, of the feasible end points and *all*
        starts, so it is always feasible and never worse than the best start.
+
+    ``admissible(U)`` (optional) masks the points that may be returned: starts it rejects are
+    dropped before anything else, end points it rejects are not chosen (the optimiser uses it
+    to keep proposals away from points already evaluated).  None is returned when no start is
+    admissible.
     """
     starts = np.array(starts, dtype=float)
+    if admissible is not None:
+        starts = starts[np.asarray(admissible(starts), dtype=bool)]
+        if starts.shape[0] == 0:
+            return None
     k, d = starts.shape
     values = np.asarray(fun(starts, 0), dtype=float)
     order = np.argsort(-values, kind="stable")[: max(0, min(polish, k))]
@@ -417,6 +427,8 @@ def maximize_constrained(
         end_vals[bad] = np.asarray(fun(pulled, 0), dtype=float)
         ok[bad] = True  # the bisection keeps the feasible side of every segment
         source[bad] = "restored"
+    if admissible is not None:
+        ok &= np.asarray(admissible(ends), dtype=bool)
     for i in np.flatnonzero(ok):
         if end_vals[i] > best[0]:
             best = (float(end_vals[i]), ends[i].copy(), str(source[i]))

@@ -111,6 +111,14 @@ class BayesianOptimizer(BoxOptimizer):
         (default: the box only, exactly the unconstrained optimiser).
     polish:
         With constraints: how many of the best starts (by acquisition value) SLSQP polishes.
+    min_distance:
+        Smallest distance (Euclidean, in unit coordinates of the box) of a proposal from every
+        told or pending point; 0 (default, the paper's algorithm) allows repeats.  A function
+        evaluated without noise teaches nothing when asked again, yet with a small ``beta`` the
+        UCB's maximum sits on the incumbent once the GP has converged there.  With
+        ``min_distance > 0`` the proposal is the best local maximum of the acquisition (over the
+        starts and their end points) at least that far from the data; if there is none, a
+        fresh draw (uniform, or the feasible sampler).
     """
 
     kind = "BayesianOptimizer"
@@ -130,6 +138,7 @@ class BayesianOptimizer(BoxOptimizer):
         blas_threads: int | None = 1,
         constraints: Constraints | None = None,
         polish: int = 4,
+        min_distance: float = 0.0,
     ) -> None:
         super().__init__(bounds, seed)
         self.constraints = validate_constraints(constraints)
@@ -146,6 +155,13 @@ class BayesianOptimizer(BoxOptimizer):
             and penalty_margin >= 0.0
         ):
             raise ValueError(f"penalty_margin must be a finite number >= 0, got {penalty_margin!r}")
+        if isinstance(min_distance, bool) or not (
+            isinstance(min_distance, (int, float))
+            and math.isfinite(min_distance)
+            and min_distance >= 0.0
+        ):
+            raise ValueError(f"min_distance must be a finite number >= 0, got {min_distance!r}")
+        self.min_distance = float(min_distance)
         self.beta = float(beta)
         self.n_init = _positive_int("n_init", n_init)
         self.restarts = _positive_int("restarts", restarts)
@@ -209,7 +225,7 @@ class BayesianOptimizer(BoxOptimizer):
                         np.vstack([self._unit_X(), pending]),
                         np.concatenate([yfit, self._fantasies(base, yfit, np.array(pending), lie)]),
                     )
-                u = self._maximize(gp)
+                u = self._maximize(gp, pending)
             pending.append(u)
             out[j] = self._from_unit(u)
         return out
@@ -236,21 +252,44 @@ class BayesianOptimizer(BoxOptimizer):
         self.last_ask_info = {"fit": dict(self.gp.fit_info_)}
         return self.gp, self._yfit
 
-    def _maximize(self, gp: GaussianProcess) -> np.ndarray:
+    def _admissible(self, pending: list[np.ndarray]) -> Any:
+        """Mask of unit points at least ``min_distance`` from every told and pending point, or
+        None when repeats are allowed."""
+        if self.min_distance <= 0.0:
+            return None
+        taken = self._unit_X()
+        if pending:
+            taken = np.vstack([taken, pending])
+        r2 = self.min_distance**2
+
+        def admissible(U: np.ndarray) -> np.ndarray:
+            d2 = ((U[:, None, :] - taken[None, :, :]) ** 2).sum(axis=2)
+            return d2.min(axis=1) >= r2
+
+        return admissible
+
+    def _maximize(self, gp: GaussianProcess, pending: list[np.ndarray]) -> np.ndarray:
         """argmax of UCB under ``gp``: ``restarts`` uniform starts plus the incumbent, batched."""
         beta = self.beta
+        admissible = self._admissible(pending)
 
         def acq(u: np.ndarray, order: int) -> Any:
             return ucb(gp, u, beta, order=order, exact_hessian=False)
 
         if self.constraints is not None:
-            return self._maximize_constrained(acq, self._best_unit())
+            return self._maximize_constrained(acq, self._best_unit(), admissible)
         starts = self._rng.random((self.restarts, self.dim))
         best = self._best_unit()
         if best is not None:
             starts = np.vstack([starts, best])
         res = maximize_box(acq, starts, maxiter=self.acq_maxiter)
-        i = int(np.argmax(res.value))
+        values = res.value
+        if admissible is not None:
+            values = np.where(admissible(res.x), values, -np.inf)
+            if not np.isfinite(values).any():  # every local maximum is a repeat: a fresh draw
+                self.last_ask_info["acquisition"] = {"source": "fresh draw (repeats only)"}
+                return self._rng.random(self.dim)
+        i = int(np.argmax(values))
         self.last_ask_info["acquisition"] = {
             "value": float(res.value[i]),
             "n_evals": int(res.n_evals),
@@ -264,7 +303,9 @@ class BayesianOptimizer(BoxOptimizer):
         g, dg = self.constraints.evaluate(self._from_unit(U))
         return g, dg * self._width
 
-    def _maximize_constrained(self, acq: Any, best: np.ndarray | None) -> np.ndarray:
+    def _maximize_constrained(
+        self, acq: Any, best: np.ndarray | None, admissible: Any = None
+    ) -> np.ndarray:
         """argmax of UCB subject to the constraints, from sampled starts (+ the incumbent).
 
         The ``restarts`` starts come from the sampler (replacing the uniform draws); the
@@ -284,8 +325,17 @@ class BayesianOptimizer(BoxOptimizer):
                 "no feasible point has been told: no feasible start for the acquisition"
             )
         res = maximize_constrained(
-            lambda u, order: acq(u, order), self._unit_constraints, starts, polish=self.polish
+            lambda u, order: acq(u, order), self._unit_constraints, starts, polish=self.polish,
+            admissible=admissible,
         )
+        if res is None:  # every start repeats a told point: a fresh feasible draw
+            self.last_ask_info["acquisition"] = {"source": "fresh draw (repeats only)"}
+            # (the sampler's points lie inside the set by its margin, so the round trip through
+            # unit coordinates keeps them feasible; checked like every proposal)
+            u = np.clip(self._to_unit(self._feasible_draw(1))[0], 0.0, 1.0)
+            if not self._feasible_unit(u[None, :])[0]:
+                raise ValueError(f"{self.constraints.name}: a sampled point is infeasible")
+            return u
         u = np.clip(res.x, 0.0, 1.0)
         source = res.source
         if not self._feasible_unit(u[None, :])[0]:
@@ -328,6 +378,7 @@ class BayesianOptimizer(BoxOptimizer):
             n_init=self.n_init,
             restarts=self.restarts,
             ard=self.ard,
+            min_distance=self.min_distance,
             penalty_margin=self.penalty_margin,
             refit_maxfun=self.refit_maxfun,
             acq_maxiter=self.acq_maxiter,
@@ -363,6 +414,7 @@ class BayesianOptimizer(BoxOptimizer):
             blas_threads=state["blas_threads"],
             constraints=constraints,
             polish=state.get("polish", 4),
+            min_distance=state.get("min_distance", 0.0),
         )
         opt._restore_base(state)
         if state["theta"] is not None:

@@ -328,14 +328,8 @@ class BayesianOptimizer(BoxOptimizer):
             lambda u, order: acq(u, order), self._unit_constraints, starts, polish=self.polish,
             admissible=admissible,
         )
-        if res is None:  # every start repeats a told point: a fresh feasible draw
-            self.last_ask_info["acquisition"] = {"source": "fresh draw (repeats only)"}
-            # (the sampler's points lie inside the set by its margin, so the round trip through
-            # unit coordinates keeps them feasible; checked like every proposal)
-            u = np.clip(self._to_unit(self._feasible_draw(1))[0], 0.0, 1.0)
-            if not self._feasible_unit(u[None, :])[0]:
-                raise ValueError(f"{self.constraints.name}: a sampled point is infeasible")
-            return u
+        if res is None:  # every start repeats a told point: the best admissible fresh draw
+            return self._fresh_feasible(acq, admissible)
         u = np.clip(res.x, 0.0, 1.0)
         source = res.source
         if not self._feasible_unit(u[None, :])[0]:
@@ -360,6 +354,20 @@ class BayesianOptimizer(BoxOptimizer):
             "n_infeasible_ends": int(res.n_infeasible_ends),
         }
         return u
+
+    def _fresh_feasible(self, acq: Any, admissible: Any) -> np.ndarray:
+        """min_distance fallback under constraints: ``restarts`` fresh draws of the sampler, the
+        best by acquisition of those far enough from the data (of all, if none is: a sampler
+        that only offers told points leaves no choice)."""
+        cand = np.clip(self._to_unit(self._feasible_draw(self.restarts)), 0.0, 1.0)
+        cand = cand[self._feasible_unit(cand)]
+        if cand.shape[0] == 0:
+            raise ValueError(f"{self.constraints.name}: no sampled point is feasible")
+        ok = admissible(cand)
+        pick = cand[ok] if ok.any() else cand
+        self.last_ask_info["acquisition"] = {
+            "source": "fresh draw" if ok.any() else "fresh draw (a repeat: none admissible)"}
+        return pick[int(np.argmax(acq(pick, 0)))].copy()
 
     def _feasible_unit(self, U: np.ndarray) -> np.ndarray:
         """Feasibility mask of unit points, evaluated at exactly the x an ask would return."""

@@ -519,3 +519,49 @@ def test_an_unusable_slsqp_kernel_is_detected_and_reported(monkeypatch):
     monkeypatch.setattr(acquisition, "_KERNEL", [])
     monkeypatch.undo()
     assert acquisition._slsqp_kernel() is not None
+
+
+# ---------------------------------------------------------------- min_distance (no repeats)
+def _quadratic(x):
+    return float(np.sum((np.asarray(x) - 0.3) ** 2))
+
+
+def _closest_earlier(X: np.ndarray) -> np.ndarray:
+    return np.array([np.linalg.norm(X[:i] - X[i], axis=1).min() for i in range(1, len(X))])
+
+
+@pytest.mark.parametrize("constrained", [False, True])
+def test_min_distance_keeps_asks_away_from_the_data(constrained):
+    """With beta = 0.01 a noiseless objective makes the UCB re-ask near its incumbent (the
+    premise, asserted); min_distance forbids that, in the box and under constraints, and survives a
+    state round trip."""
+    kw = {"constraints": band6()} if constrained else {}
+
+    def run(opt, n, f=_quadratic):
+        asked = []
+        for _ in range(n):
+            x = opt.ask()
+            asked.append(x)
+            opt.tell(x, f(x))
+        return np.array(asked)
+
+    f = hartmann6 if constrained else _quadratic
+    plain = run(BayesianOptimizer(UNIT6, seed=1, **kw), 40, f)
+    # without the option: exact repeats of the incumbent in the box, near-repeats on the band
+    assert (_closest_earlier(plain) < (0.02 if constrained else 1e-9)).sum() >= 3
+    bo = BayesianOptimizer(UNIT6, seed=1, min_distance=0.02, **kw)
+    first = run(bo, 25, f)
+    resumed = BayesianOptimizer.from_state(json.loads(json.dumps(bo.state())), **kw)
+    rest_a, rest_b = run(bo, 15, f), run(resumed, 15, f)
+    np.testing.assert_array_equal(rest_a, rest_b)
+    asked = np.vstack([first, rest_a])
+    assert _closest_earlier(asked)[9:].min() >= 0.02 * (1 - 1e-12)  # the BO phase
+    if constrained:
+        assert band6().feasible(asked).all()
+    np.testing.assert_array_equal(asked[:10], plain[:10])            # same initial design
+
+
+def test_min_distance_is_validated():
+    for bad in (-1.0, float("nan"), True, "0.1"):
+        with pytest.raises(ValueError, match="min_distance"):
+            BayesianOptimizer(UNIT6, min_distance=bad)

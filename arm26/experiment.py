@@ -85,6 +85,15 @@ DEFAULT_POOL = 64
 PENALTY_MARGIN = 0.1
 #: Penalty told for a failed episode before any valid one exists [same units as J_total].
 PENALTY_NO_FINITE = 1.0
+#: GP-UCB weight of arm26's runs. The paper's is 0.01 (PAPER_BETA); with it the UCB collapses
+#: onto its incumbent and re-runs it for most of the budget (docs/optim.md, "Is the optimum
+#: found?"), so arm26 defaults to 1, measured better on the nine costs.
+DEFAULT_BETA = 1.0
+PAPER_BETA = 0.01
+#: Smallest distance (Euclidean, in u) of a BO proposal from every episode already run: a
+#: deterministic episode teaches nothing when run again, and 1 % of stimulation is below what
+#: any cost resolves (0 is the paper's algorithm).
+DEFAULT_MIN_DISTANCE = 0.01
 #: Default number of points per random-search ask (one simulate_batch call each).
 RANDOM_CHUNK = 10
 #: Number of best episodes whose trajectories the result keeps (five best hand paths).
@@ -809,7 +818,7 @@ def run_experiment(
     optimizer: str = "bo",
     iters: int = 600,
     n_init: int = 10,
-    beta: float = 0.01,
+    beta: float = DEFAULT_BETA,
     restarts: int = 30,
     seed: int = 0,
     duration: float | None = None,
@@ -828,7 +837,7 @@ def run_experiment(
     pool: int = DEFAULT_POOL,
     transform: str = "log",
     ard: bool = False,
-    min_distance: float = 0.0,
+    min_distance: float = DEFAULT_MIN_DISTANCE,
 ) -> RunResult:
     """Run one optimisation (module docstring) and record it; returns a :class:`RunResult`.
 
@@ -839,10 +848,11 @@ def run_experiment(
         cost: a key of :data:`arm26.costs.COSTS` or ``"module:function"``.
         optimizer: ``"bo"`` (GP-UCB) or ``"random"`` (uniform random testing).
         iters, n_init: the budget is ``n_init + iters`` episodes (paper: 10 + 600).
-        beta, restarts: UCB weight and acquisition restarts (BO only; paper: 0.01, 30).
+        beta, restarts: UCB weight and acquisition restarts (BO only; default 1 and 30; the
+            paper's beta is 0.01, :data:`PAPER_BETA`).
         ard: BO only: one GP length scale per muscle instead of the paper's single one.
         min_distance: BO only: no proposal closer than this (Euclidean, in u) to an episode
-            already run (0: the paper's algorithm, which may repeat its incumbent).
+            already run (default 0.01; 0: the paper's algorithm, which repeats its incumbent).
         seed: seeds the optimiser (the simulations are deterministic).
         duration: None (free: each movement runs until rest) or a fixed duration [s].
         out_dir: folder of the run file, named by :func:`default_stem` (unless ``path``).

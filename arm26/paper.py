@@ -65,6 +65,10 @@ def _parser() -> argparse.ArgumentParser:
       "(default 0.005)")
     a("--weight", type=float, help="--constraint penalty: weight of J_opt in J_total "
       "(default 0.01, the paper)")
+    a("--beta", type=float, help="UCB weight of every BO run (default 1; the paper's 0.01 "
+      "collapses onto its incumbent: docs/optim.md)")
+    a("--min-distance", type=float, metavar="DU", help="no BO proposal closer than DU (in u) "
+      "to an episode already run (default 0.01; 0 = the paper's algorithm)")
     a("--time-cap", type=float, help="longest free movement [s] (default: the simulator's 5 s)")
     a("--model", help="MJCF file (default: the packaged arm)")
     a("--quick", action="store_true", help=f"a small study: --iters {QUICK['iters']} --repeats "
@@ -89,8 +93,8 @@ def _settings(args: argparse.Namespace):
     given = {"iters": args.iters, "n_init": args.init, "repeats": args.repeats,
              "compare": args.compare, "fixed_duration": args.fixed_duration,
              "point_height": args.point_height, "weight": args.weight,
-             "constraint": args.constraint, "tol": args.tol,
-             "time_cap": args.time_cap, "model": args.model}
+             "constraint": args.constraint, "tol": args.tol, "beta": args.beta,
+             "min_distance": args.min_distance, "time_cap": args.time_cap, "model": args.model}
     kw = {k: v for k, v in given.items() if v is not None}
     for k, v in quick.items():
         kw.setdefault(k, v)

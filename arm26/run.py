@@ -42,10 +42,10 @@ TASKS = ("manifold", "point")
 #: Defaults of the options that define a run (kept None in the parser so that --resume can tell
 #: which ones the user gave).
 DEFAULTS: dict[str, Any] = {"cost": "je", "optimizer": "bo", "iters": 600, "init": 10,
-                            "beta": 0.01, "restarts": 30, "seed": 0, "task": "manifold",
+                            "beta": 1.0, "restarts": 30, "seed": 0, "task": "manifold",
                             "duration": "free", "batch": 1, "constraint": "task",
                             "tol": 0.005, "ard": False,
-                            "min_distance": 0.0}
+                            "min_distance": 0.01}
 #: Figures written per run: file suffix -> what it shows.
 FIGURES = {"paths": "five best hand paths, bar and start posture",
            "speed": "tangential hand speed of the best",
@@ -73,15 +73,16 @@ def _parser() -> argparse.ArgumentParser:
     a("--iters", type=int, help="iterations after the initial design (default 600); the "
       "budget is init + iters episodes")
     a("--init", type=int, help="initial uniform stimulations (default 10)")
-    a("--beta", type=float, help="UCB weight beta (default 0.01)")
+    a("--beta", type=float, help="UCB weight beta (default 1; the paper's 0.01 re-runs its "
+      "incumbent for most of the budget and misses the optimum: docs/optim.md)")
     a("--restarts", type=int, help="random restarts of the acquisition maximiser (default 30)")
     a("--ard", action="store_true", default=None,
       help="BO: one GP length scale per muscle (automatic relevance determination) instead of "
       "the paper's single one")
     a("--min-distance", type=float, metavar="DU",
       help="BO: never propose a stimulation closer than DU (Euclidean, in u) to one already "
-      "run; default 0 (the paper's algorithm, which with beta 0.01 re-runs its incumbent for "
-      "most of the budget: docs/optim.md)")
+      "run; default 0.01 (0: the paper's algorithm, which re-runs its incumbent; "
+      "--beta 0.01 --min-distance 0 is the paper's optimiser)")
     a("--seed", type=int, help="optimiser seed (default 0)")
     a("--batch", type=int, help="BO points per iteration (default 1, the paper; >1 uses the "
       "constant-liar batch and simulates each batch together)")

@@ -41,6 +41,8 @@ from typing import Any
 import numpy as np
 
 from .experiment import (
+    DEFAULT_BETA,
+    DEFAULT_MIN_DISTANCE,
     DEFAULT_POOL,
     RANDOM_CHUNK,
     RunResult,
@@ -117,7 +119,9 @@ class Settings:
         iters, n_init: the budget of every run, ``n_init + iters`` episodes (10 + 600).
         repeats: BO runs of je for Fig. 7 (30), seeds 0 .. repeats - 1.
         compare: random-testing runs and BO runs of je compared in Fig. 6 (3 each).
-        beta, restarts: GP-UCB settings (0.01, 30).
+        beta, restarts: GP-UCB settings (1, 30; the paper's beta is 0.01, docs/optim.md).
+        min_distance: no BO proposal closer than this to an episode already run (0.01 in u;
+            0: the paper's algorithm).
         fixed_duration: the fixed movement duration [s] of the je variant of Fig. 4 (1 s).
         point_height: the target of the point-to-point task (Fig. S1), on the bar's line at this
             height above the shoulder [% of the arm length L] (0: shoulder height; the paper
@@ -134,7 +138,8 @@ class Settings:
     n_init: int = 10
     repeats: int = 30
     compare: int = 3
-    beta: float = 0.01
+    beta: float = DEFAULT_BETA
+    min_distance: float = DEFAULT_MIN_DISTANCE
     restarts: int = 30
     fixed_duration: float = 1.0
     point_height: float = 0.0
@@ -156,7 +161,8 @@ class Settings:
             v = getattr(self, name)
             if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
-        for name, ok in (("beta", self.beta >= 0), ("fixed_duration", self.fixed_duration > 0),
+        for name, ok in (("beta", self.beta >= 0), ("min_distance", self.min_distance >= 0),
+                         ("fixed_duration", self.fixed_duration > 0),
                          ("point_height", True),
                          ("time_cap", self.time_cap is None or self.time_cap > 0),
                          ("weight", self.weight is None or self.weight >= 0)):
@@ -253,7 +259,8 @@ def job(run: StudyRun, settings: Settings, out: str | Path, model: ArmModel) -> 
             "duration": run.duration, "sim": _sim(settings), "model": settings.model,
             "out": str(path.parent), "path": str(path), "resume": None, "figures": False,
             "cost_options": _cost_options(settings), "label": run.id,
-            "constraint": settings.constraint, "tol": settings.tol}
+            "constraint": settings.constraint, "tol": settings.tol,
+            "min_distance": settings.min_distance}
 
 
 def _plain(x: Any) -> Any:
@@ -279,7 +286,8 @@ def run_state(run: StudyRun, settings: Settings, out: str | Path, model: ArmMode
                            settings.iters, settings.n_init, settings.beta, settings.restarts,
                            run.seed, run.duration, 1, RANDOM_CHUNK, _sim(settings),
                            _cost_options(settings),
-                           _constraint_config(settings.constraint, settings.tol, DEFAULT_POOL))
+                           _constraint_config(settings.constraint, settings.tol, DEFAULT_POOL),
+                           min_distance=settings.min_distance)
     diff = _config_differences(rec.config, planned)
     if diff:
         raise StudyError(f"{path} was made with other settings ({'; '.join(diff)}); use "

@@ -94,8 +94,9 @@ def test_single_run_outputs_and_quiet(tmp_path):
     [mcap] = _runs(tmp_path / "recordings")                   # the default --out
     assert mcap.name.startswith("je_bo_seed0_")
     s = _check_outputs(mcap.with_suffix(".json"))
-    assert s["config"]["optimizer_settings"] == {"seed": 0, "beta": 0.01, "n_init": 2,
-                                                 "restarts": 30, "batch_size": 1}
+    assert s["config"]["optimizer_settings"] == {"seed": 0, "beta": 1.0, "n_init": 2,
+                                                 "restarts": 30, "batch_size": 1,
+                                                 "min_distance": 0.01}
     for k, p in s["outputs"].items():
         assert p in r.stdout, k
 
@@ -190,6 +191,7 @@ def test_interrupt_then_resume_equals_uninterrupted(tmp_path, reference_run, sig
     (["--init", "0"], "--init must be >= 1"),
     (["--beta", "-0.5"], "--beta"),
     (["--beta", "nan"], "--beta"),
+    (["--min-distance", "-0.1"], "--min-distance"),
     (["--restarts", "0"], "--restarts"),
     (["--seed", "-1"], "--seed"),
     (["--jobs", "0"], "--jobs"),
@@ -270,7 +272,8 @@ def test_full_default_run(tmp_path):
     [mcap] = _runs(tmp_path)
     s = _check_outputs(mcap.with_suffix(".json"))
     assert s["n_episodes"] == 610
-    assert s["config"]["optimizer_settings"] == {"seed": 0, "beta": 0.01, "n_init": 10,
-                                                 "restarts": 30, "batch_size": 1}
+    assert s["config"]["optimizer_settings"] == {"seed": 0, "beta": 1.0, "n_init": 10,
+                                                 "restarts": 30, "batch_size": 1,
+                                                 "min_distance": 0.01}
     assert s["config"]["duration"] is None
     print(f"full default run: {wall:.1f} s wall; timings {s['timings']}")

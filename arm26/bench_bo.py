@@ -26,6 +26,12 @@ ratios), constrained with the analytic band constraint (~1 us a point), and cons
 constraint padded by a busy wait to ``--pad-us`` (default 20) microseconds a point, the cost
 assumed for the arm's rest-posture constraint.  Target: the padded constrained ask at n = 600 at
 most 60 ms.  ``--no-constrained`` skips this part.
+
+The arm's own constrained ask (``--arm RUN.mcap``): the optimiser of a recorded task-mode run
+rebuilt after its first ``--n`` episodes exactly as ``--resume`` rebuilds it (arm26.experiment:
+recorded state, told values, the rest-posture constraint with its anchors), then ``--iters``
+asks timed in CPU time of this process (``time.process_time``, so machine load does not count)
+and in wall time, against the unconstrained ask on the same told data, interleaved.
 """
 
 from __future__ import annotations
@@ -93,6 +99,8 @@ def _parser() -> argparse.ArgumentParser:
         help="cost per point of the padded constraint, microseconds (default 20)",
     )
     p.add_argument("--check", action="store_true", help="exit 1 if a target is missed")
+    p.add_argument("--arm", metavar="RUN.mcap", help="time the constrained ask of a recorded "
+                   "task-mode BO run (at the first --n episodes, default 600) instead")
     return p
 
 
@@ -211,6 +219,56 @@ def _time_reference(X: np.ndarray, y: np.ndarray, iters: int, seed: int) -> list
     return times
 
 
+def _time_arm(path: str, n: int, iters: int) -> tuple[list, list, list]:
+    """CPU and wall seconds per constrained ask of a recorded run after n episodes, and the CPU
+    seconds of the unconstrained ask on the same told data (interleaved)."""
+    from optim import BayesianOptimizer
+
+    from .experiment import _restore, _told
+    from .model import load_model_from_string
+    from .recording import read_run
+    from .tasks import task_from_dict
+
+    run = read_run(path)
+    cfg = run.config
+    if (cfg.get("constraint") or {}).get("mode") != "task" or cfg["optimizer"] != "bo":
+        raise ValueError(f"{path}: not a task-mode BO run")
+    if len(run.episodes) < n:
+        raise ValueError(f"{path} holds {len(run.episodes)} episodes, fewer than --n {n}")
+    model = load_model_from_string(run.model_xml)
+    episodes = run.episodes[:n]
+    st = _restore(cfg, episodes, model, task_from_dict(cfg["task"]))
+    free = BayesianOptimizer([[0.0, 1.0]] * model.n_muscles, seed=cfg["seed"],
+                             beta=st.opt.beta, min_distance=st.opt.min_distance)
+    free.tell(np.array([e["u"] for e in episodes]), np.array([_told(e) for e in episodes]))
+    cpu, wall, base = [], [], []
+    for i in range(iters + 1):
+        c0, w0 = time.process_time(), time.perf_counter()
+        st.opt.ask()
+        c1, w1 = time.process_time(), time.perf_counter()
+        free.ask()
+        c2 = time.process_time()
+        if i > 0:  # the first asks are the cold fits: untimed
+            cpu.append(c1 - c0)
+            wall.append(w1 - w0)
+            base.append(c2 - c1)
+    return cpu, wall, base
+
+
+def _arm_table(args: argparse.Namespace) -> int:
+    n = max(args.n)
+    cpu, wall, base = _time_arm(args.arm, n, args.iters)
+    c, w, b = (1e3 * statistics.median(t) for t in (cpu, wall, base))
+    print(f"constrained ask of {args.arm} after {n} episodes, {args.iters} asks, 1 thread "
+          f"({os.cpu_count()} cores, {platform.machine()})")
+    print(f"  constrained   CPU {c:.1f} ms (wall {w:.1f} ms)")
+    print(f"  unconstrained CPU {b:.1f} ms, same told data: ratio {c / b:.2f}x")
+    ok = c <= TARGET_CONSTRAINED_MS_600
+    print(f"target at n=600: constrained ask <= {TARGET_CONSTRAINED_MS_600:.0f} ms (CPU): "
+          f"{'met' if ok else 'MISSED'} ({c:.1f} ms)" + ("" if n == 600 else f" [n = {n}]"))
+    return 1 if args.check and not ok else 0
+
+
 def _limit_threads() -> contextlib.AbstractContextManager:
     """BLAS limited to one thread for the whole benchmark (both sides)."""
     from threadpoolctl import threadpool_limits
@@ -226,6 +284,9 @@ def main(argv: list[str] | None = None) -> int:
     if min(args.n) < 2 or args.iters < 1 or args.ref_iters < 1:
         print("error: --n must be >= 2 and the iteration counts >= 1", file=sys.stderr)
         return 2
+    if args.arm:
+        with _limit_threads():
+            return _arm_table(args)
     import scipy
     import sklearn
 

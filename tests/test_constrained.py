@@ -206,3 +206,19 @@ def test_resume_refuses_a_file_without_a_constraint_mode(default_model, tmp_path
         w.write_episode(0, traj, {"u": [float(x) for x in traj.u], "J_total": 1.0})
     with pytest.raises(ValueError, match="does not say which constraint mode made it"):
         resume_experiment(path)
+
+
+def test_bench_bo_times_the_arms_constrained_ask(task_run, capsys):
+    """`bench bo --arm RUN`: the recorded optimiser rebuilt after n episodes (as a resume does)
+    and asked again, timed against the unconstrained ask; too few episodes are refused."""
+    from arm26.bench import main as bench
+    from arm26.bench_bo import _time_arm
+
+    assert bench(["bo", "--arm", str(task_run.path), "--n", "5", "--iters", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "constrained   CPU" in out and "unconstrained CPU" in out
+    cpu, wall, base = _time_arm(str(task_run.path), 5, 2)
+    assert len(cpu) == len(wall) == len(base) == 2 and min(cpu + wall + base) > 0
+    eps = _episodes(task_run.path)
+    with pytest.raises(ValueError, match="fewer than"):
+        _time_arm(str(task_run.path), len(eps) + 1, 1)

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from .model import ArmModel
-from .rest import RestPostures, rest_posture, rest_postures
+from .rest import RestPostures, local_rest_hands, rest_posture, rest_postures
 from .tasks import PointToManifold, PointToPoint
 
 __all__ = ["FeasibleSet", "Projection", "TaskConstraint", "feasible_set", "DEFAULT_TOL"]
@@ -38,6 +38,10 @@ __all__ = ["FeasibleSet", "Projection", "TaskConstraint", "feasible_set", "DEFAU
 DEFAULT_TOL = 0.005
 #: A projection meets the target this closely [m].
 PROJECTION_TOL = 1e-6
+#: Latest evaluations of an ask kept as warm starts of the next ones.
+RECENT = 16
+#: Answers of TaskConstraint.exact kept (pool points and recent candidates).
+EXACT_MEMO = 4096
 #: The optimiser's constraints hold this far inside the tolerance band [m].
 MARGIN = 1e-6
 
@@ -323,24 +327,23 @@ def feasible_set(model: ArmModel, task, tol: float = DEFAULT_TOL) -> FeasibleSet
     return FeasibleSet(model, task, tol)
 
 
-_POOLS: dict[tuple, np.ndarray] = {}
+_POOLS: dict[tuple, tuple[np.ndarray, RestPostures]] = {}
 
 
 class TaskConstraint:
     """The feasible set in the shape the optimisers take (``optim.Constraints(fun, sample)``).
 
-    * ``fun(X)``: the inequalities of :meth:`FeasibleSet.constraint` on the rest posture of
-      the map from the start posture (:func:`arm26.rest.rest_postures`, the equilibrium the
-      movement ends in), the same solve the run checks each simulated episode with. A first
-      version solved each row locally from the rest posture of the nearest earlier point, which
-      is faster when warm but lands on another equilibrium where u is multistable: 6-16 % of
-      the episodes of a BO run with beta = 1 were then proposed as feasible, simulated, and
-      ended up to 0.25 m from the bar (docs/optim.md). A point evaluated again within an ask
-      is answered from a memo.
+    * ``fun(X)``: the inequalities of :meth:`FeasibleSet.constraint`. Each rest posture is
+      solved locally from the continuation rest posture of the nearest *anchor* (the points of
+      the pool and every stimulation told so far), so a call costs a few local solves per row
+      and its result depends only on X and the anchors, never on the order of calls.
     * ``sample(rng, n)``: with ``fresh=False`` (BO: the initial design and the restarts of
       the acquisition) n distinct rows of a pool of feasible points, drawn once from the seed;
       with ``fresh=True`` (random testing) n new projected samples.
-    * ``verify(u)``: the map's verdict and rest posture, for the point actually simulated.
+    * ``exact(X)``: feasibility by the map from the start posture, which every proposal must
+      pass (``fun`` can disagree where u is multistable).
+    * ``verify(u)``: the continuation map's verdict (the basin the movement ends in) and rest
+      posture, for the point actually simulated.
 
     Args:
         fs: the feasible set.
@@ -356,6 +359,10 @@ class TaskConstraint:
         self.pool_size = int(pool_size)
         self.fresh = bool(fresh)
         self._pool: np.ndarray | None = None
+        self._exact: dict[bytes, bool] = {}
+        self._anchor_u = np.zeros((0, fs.n))
+        self._anchor_q = np.zeros((0, 2))
+        self._anchor_dq = np.zeros((0, 2, fs.n))
         self.begin_ask()
 
     @property
@@ -368,25 +375,66 @@ class TaskConstraint:
                 S = self.fs.sample(rng, self.pool_size)
                 if not len(S):
                     raise ValueError(_unreachable_message(self.fs, reach=True))
-                _POOLS[key] = S
-            self._pool = _POOLS[key]
+                _POOLS[key] = (S, rest_postures(self.fs.model, S))
+            self._pool, rest = _POOLS[key]
+            self.add_anchors(self._pool, rest)
         return self._pool
 
+    def add_anchors(self, U, rest: RestPostures | None = None) -> None:
+        """Stimulations (and their continuation rest postures, computed if not given) that
+        seed the local solves of ``fun``."""
+        if self._pool is None:  # the pool comes first, whatever the order of calls
+            _ = self.pool
+        U = np.atleast_2d(np.asarray(U, dtype=float))
+        R = rest_postures(self.fs.model, U) if rest is None else rest
+        self._anchor_u = np.vstack([self._anchor_u, U])
+        self._anchor_q = np.vstack([self._anchor_q, np.atleast_2d(R.q)])
+        dq = np.asarray(R.dq_du).reshape(-1, 2, self.fs.n)
+        self._anchor_dq = np.concatenate([self._anchor_dq, np.nan_to_num(dq)])
+
     def begin_ask(self) -> None:
-        """Forget the memo of the previous ask (call before every ask; bounds its size)."""
+        """Forget the solutions of the previous ask's evaluations (call before every ask):
+        within an ask each evaluation also warm-starts from the latest ones (an SLSQP iterate
+        is close to the one before), and this keeps an ask's results the same whether the run
+        was resumed before it or not."""
+        self._recent_u = np.zeros((0, self.fs.n))
+        self._recent_q = np.zeros((0, 2))
+        self._recent_dq = np.zeros((0, 2, self.fs.n))
         self._memo: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
     def fun(self, X) -> tuple[np.ndarray, np.ndarray]:
         X = np.clip(np.atleast_2d(np.asarray(X, dtype=float)), 0.0, 1.0)
+        # within an ask a point evaluated again gets the same answer (a warm start from other
+        # solutions could land in another basin of a multistable u)
         keys = [x.tobytes() for x in X]
         todo = [i for i, k in enumerate(keys) if k not in self._memo]
         if todo:
-            g, dg = self.fs._constraint_from(rest_postures(self.fs.model, X[todo]))
+            g, dg = self._evaluate(X[todo])
             for j, i in enumerate(todo):
-                # 1 um inside the band, so that a point SLSQP leaves on the edge is inside
-                self._memo[keys[i]] = (g[j] + MARGIN, dg[j])
+                self._memo[keys[i]] = (g[j], dg[j])
         return (np.array([self._memo[k][0] for k in keys]),
                 np.array([self._memo[k][1] for k in keys]))
+
+    def _evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _ = self.pool
+        U = np.vstack([self._anchor_u, self._recent_u])
+        Q = np.vstack([self._anchor_q, self._recent_q])
+        D = np.concatenate([self._anchor_dq, self._recent_dq])
+        k = np.argmin(((X[:, None, :] - U[None, :, :]) ** 2).sum(axis=2), axis=1)
+        # first-order prediction from the nearest known solution (its implicit-function
+        # derivative), kept only where it is a small step
+        step = np.einsum("mjn,mn->mj", D[k], X - U[k])
+        step[np.linalg.norm(step, axis=1) > 0.2] = 0.0
+        q0 = Q[k] + step
+        hand, dh, ok, q, dq = local_rest_hands(self.fs.model, X, q0)
+        keep = ok
+        self._recent_u = np.vstack([self._recent_u, X[keep]])[-RECENT:]
+        self._recent_q = np.vstack([self._recent_q, q[keep]])[-RECENT:]
+        self._recent_dq = np.concatenate([self._recent_dq, dq[keep]])[-RECENT:]
+        g, dg = self.fs._constraint_from_hands(hand, dh, ok)
+        # 1 um inside the band: the asked point's rest posture, solved afresh from the start
+        # posture (to ~1e-9 m of this local solve), then still lies within tol
+        return g + MARGIN, dg
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         if self.fresh:
@@ -394,6 +442,25 @@ class TaskConstraint:
         pool = self.pool
         idx = rng.choice(len(pool), size=min(int(n), len(pool)), replace=False)
         return pool[np.sort(idx)]
+
+    def exact(self, X) -> np.ndarray:
+        """Feasibility of the rows of X by the map from the start posture (the equilibrium the
+        movement ends in), the authoritative check of a proposal (``optim.Constraints``'
+        ``exact``): ``fun``'s local solves are fast but, where u is multistable, can land on
+        another equilibrium; proposed unchecked, 6-16 % of the episodes of a beta = 1 run ended
+        up to 0.25 m from the bar (docs/optim.md). Answers are kept (a pure function of u)."""
+        X = np.clip(np.atleast_2d(np.asarray(X, dtype=float)), 0.0, 1.0)
+        keys = [x.tobytes() for x in X]
+        todo = [i for i, k in enumerate(keys) if k not in self._exact]
+        if todo:
+            g, _ = self.fs._constraint_from(rest_postures(self.fs.model, X[todo]))
+            for j, i in enumerate(todo):
+                self._exact[keys[i]] = bool(np.all(g[j] <= 0.0))
+        out = np.array([self._exact[k] for k in keys])
+        if len(self._exact) > EXACT_MEMO:  # bounded: the oldest answers go first
+            for k in list(self._exact)[: len(self._exact) - EXACT_MEMO]:
+                del self._exact[k]
+        return out
 
     def verify(self, u):
         """(feasible, rest posture) of u by the continuation map."""

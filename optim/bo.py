@@ -253,9 +253,11 @@ class BayesianOptimizer(BoxOptimizer):
         return self.gp, self._yfit
 
     def _admissible(self, pending: list[np.ndarray]) -> Any:
-        """Mask of unit points at least ``min_distance`` from every told and pending point, or
-        None when repeats are allowed."""
-        if self.min_distance <= 0.0:
+        """Mask of the unit points a proposal may be: at least ``min_distance`` from every told
+        and pending point, and passing the constraints' ``exact`` check; None if neither
+        applies."""
+        exact = None if self.constraints is None else self.constraints.exact
+        if self.min_distance <= 0.0 and exact is None:
             return None
         taken = self._unit_X()
         if pending:
@@ -263,8 +265,13 @@ class BayesianOptimizer(BoxOptimizer):
         r2 = self.min_distance**2
 
         def admissible(U: np.ndarray) -> np.ndarray:
-            d2 = ((U[:, None, :] - taken[None, :, :]) ** 2).sum(axis=2)
-            return d2.min(axis=1) >= r2
+            ok = np.ones(U.shape[0], dtype=bool)
+            if r2 > 0.0 and taken.shape[0]:
+                d2 = ((U[:, None, :] - taken[None, :, :]) ** 2).sum(axis=2)
+                ok = d2.min(axis=1) >= r2
+            if exact is not None and ok.any():
+                ok[ok] = np.asarray(exact(self._from_unit(U[ok])), dtype=bool)
+            return ok
 
         return admissible
 

@@ -43,6 +43,12 @@ class Constraints:
     name:
         Label stored in the optimiser's state (a resumed optimiser checks it) and used in
         messages.
+    exact:
+        Optional ``exact(X)`` returning a boolean mask (m,): the authoritative feasibility of
+        candidate points, for when ``fun`` is a fast local model that can disagree with it in
+        places (the arm's warm-started rest-posture solves can land on another equilibrium
+        than the movement reaches).  BO never proposes a point it rejects: the acquisition's
+        candidates (starts and end points) are checked with it before one is chosen.
 
     The optimisers call the callbacks in a deterministic order, so callbacks may keep internal
     warm-start state as long as it is itself deterministic.  Every returned array is checked
@@ -55,6 +61,7 @@ class Constraints:
         sample: Callable[[np.random.Generator, int], np.ndarray],
         *,
         name: str = "constraints",
+        exact: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
         if not callable(fun):
             raise ValueError(f"Constraints: fun must be callable, got {type(fun).__name__}")
@@ -64,9 +71,12 @@ class Constraints:
             )
         if not isinstance(name, str) or not name:
             raise ValueError(f"Constraints: name must be a non-empty string, got {name!r}")
+        if exact is not None and not callable(exact):
+            raise ValueError(f"Constraints: exact must be callable, got {type(exact).__name__}")
         self.fun = fun
         self.sample = sample
         self.name = name
+        self.exact = exact
         self.n_constraints: int | None = None  # k, known after the first evaluation
         self.n_fun_points = 0  # rows evaluated so far (diagnostics)
 

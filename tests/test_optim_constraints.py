@@ -565,3 +565,26 @@ def test_min_distance_is_validated():
     for bad in (-1.0, float("nan"), True, "0.1"):
         with pytest.raises(ValueError, match="min_distance"):
             BayesianOptimizer(UNIT6, min_distance=bad)
+
+
+def test_exact_check_vetoes_what_the_fast_constraint_allows():
+    """Constraints(exact=...): a fast ``fun`` that allows a region the exact check forbids (as
+    the arm's local rest-posture solves can): no BO proposal lies there, design included."""
+    c = band6()
+    free = _run(BayesianOptimizer(UNIT6, seed=4, constraints=c), 30)
+    cut = float(np.median(free[10:, 0]))  # half of where BO goes without the check
+
+    def exact(X):
+        return np.asarray(X)[:, 0] <= cut
+
+    def sample(rng, n):
+        S = c.sample(rng, 4 * n)
+        return S[exact(S)][:n]
+
+    assert not exact(free[10:]).all()    # the premise: without the check BO goes there
+    vetoed = Constraints(c.fun, sample, name="band, x0 <= cut", exact=exact)
+    asked = _run(BayesianOptimizer(UNIT6, seed=4, constraints=vetoed), 30)
+    assert c.feasible(asked).all() and exact(asked).all()
+    assert len({tuple(x) for x in asked}) == 30
+    with pytest.raises(ValueError, match="exact"):
+        Constraints(c.fun, sample, exact=3)

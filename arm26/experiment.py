@@ -644,7 +644,7 @@ def _episode(key: str, traj: Trajectory, task: Task, config: dict, st: _State, x
     t0 = time.perf_counter()
     fields = _evaluate(key, traj, task, config, st, rest)
     if st.tc is not None:
-        st.tc.add_anchors(x, rest)
+        st.tc.add_told(x, rest)
     t1 = time.perf_counter()
     st.opt.tell(x, fields.pop("_told", fields.get("y")))
     clock.cost += t1 - t0
@@ -704,8 +704,8 @@ def _restore(config: dict, episodes: list[dict], model: ArmModel, task: Task) ->
         if not e.get("penalised", False):
             penalty.add(float(e["J_total"]))
         st.best_J = min(st.best_J, float(e["J_total"]))
-    if tc is not None:  # the anchors an uninterrupted run would hold: the told stimulations
-        tc.add_anchors(np.array([e["u"] for e in episodes], dtype=float))
+    if tc is not None:  # the anchors and pool an uninterrupted run would hold
+        tc.add_told(np.array([e["u"] for e in episodes], dtype=float))
     lead_i = max(i for i, e in enumerate(episodes) if "state" in e.get("opt", {}))
     lead = episodes[lead_i]["opt"]
     state = dict(lead["state"])

@@ -359,6 +359,7 @@ class TaskConstraint:
         self.pool_size = int(pool_size)
         self.fresh = bool(fresh)
         self._pool: np.ndarray | None = None
+        self._n_replaced = 0
         self._exact: dict[bytes, bool] = {}
         self._anchor_u = np.zeros((0, fs.n))
         self._anchor_q = np.zeros((0, 2))
@@ -376,7 +377,8 @@ class TaskConstraint:
                 if not len(S):
                     raise ValueError(_unreachable_message(self.fs, reach=True))
                 _POOLS[key] = (S, rest_postures(self.fs.model, S))
-            self._pool, rest = _POOLS[key]
+            pool, rest = _POOLS[key]
+            self._pool = pool.copy()  # told rows get replaced (add_told): this run's own copy
             self.add_anchors(self._pool, rest)
         return self._pool
 
@@ -391,6 +393,31 @@ class TaskConstraint:
         self._anchor_q = np.vstack([self._anchor_q, np.atleast_2d(R.q)])
         dq = np.asarray(R.dq_du).reshape(-1, 2, self.fs.n)
         self._anchor_dq = np.concatenate([self._anchor_dq, np.nan_to_num(dq)])
+
+    def add_told(self, U, rest: RestPostures | None = None) -> None:
+        """Stimulations the optimiser was told, in order: anchors of ``fun``, and a pool row
+        among them is replaced by a fresh projected sample. So the sampler never offers a
+        point already run: with ``min_distance`` every start and fallback draw of the
+        acquisition stays admissible (with a fixed pool, once its rows had been run, BO
+        re-proposed them: 97-410 repeats per run of the task-mode study, docs/optim.md).
+        Deterministic in the sequence of told points, so a resumed run replaces the same rows."""
+        U = np.atleast_2d(np.asarray(U, dtype=float))
+        self.add_anchors(U, rest)
+        if self.fresh:
+            return
+        for u in U:
+            for i in np.flatnonzero(np.all(self._pool == u, axis=1)):
+                self._replace(int(i))
+
+    def _replace(self, i: int) -> None:
+        for _ in range(8):  # a projection can fail (no stable posture near): try another draw
+            self._n_replaced += 1
+            rng = np.random.default_rng([self.seed, 0x7EA5, self._n_replaced])
+            S = self.fs.sample(rng, 1)
+            if len(S):
+                self._pool[i] = S[0]
+                self.add_anchors(S)
+                return
 
     def begin_ask(self) -> None:
         """Forget the solutions of the previous ask's evaluations (call before every ask):

@@ -222,3 +222,24 @@ def test_bench_bo_times_the_arms_constrained_ask(task_run, capsys):
     eps = _episodes(task_run.path)
     with pytest.raises(ValueError, match="fewer than"):
         _time_arm(str(task_run.path), len(eps) + 1, 1)
+
+
+def test_told_pool_rows_are_replaced_deterministically(default_model):
+    """TaskConstraint.add_told: a pool row the optimiser was told is replaced by a fresh
+    feasible sample, so the sampler never offers a point already run; the same told sequence
+    gives the same pool (a resumed run's)."""
+    from arm26.feasible import TaskConstraint, feasible_set
+
+    fs = feasible_set(default_model, PointToManifold.for_model(default_model), 0.005)
+    a, b = TaskConstraint(fs, seed=3, pool_size=6), TaskConstraint(fs, seed=3, pool_size=6)
+    first = a.pool.copy()
+    a.add_told(first[[1, 4]])
+    for row in first[[1, 4]]:
+        assert not np.all(a.pool == row, axis=1).any()
+    np.testing.assert_array_equal(a.pool[[0, 2, 3, 5]], first[[0, 2, 3, 5]])
+    assert fs.feasible(a.pool).all() and a.exact(a.pool).all()
+    b.add_told(first[1]), b.add_told(first[4])   # one at a time, as a run tells them
+    np.testing.assert_array_equal(a.pool, b.pool)
+    rng = np.random.default_rng(0)
+    drawn = a.sample(rng, 6)
+    assert not any(np.all(drawn == r, axis=1).any() for r in first[[1, 4]])

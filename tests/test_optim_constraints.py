@@ -44,12 +44,12 @@ def band6(name: str = "band") -> Constraints:
     return band(h_curved, UNIT6, TOL, name=name)
 
 
-def _run(opt, n: int) -> np.ndarray:
+def _run(opt, n: int, f=hartmann6) -> np.ndarray:
     asked = []
     for _ in range(n):
         x = opt.ask()
         asked.append(x)
-        opt.tell(x, hartmann6(x))
+        opt.tell(x, f(x))
     return np.array(asked)
 
 
@@ -533,18 +533,10 @@ def _closest_earlier(X: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("constrained", [False, True])
 def test_min_distance_keeps_asks_away_from_the_data(constrained):
     """With beta = 0.01 a noiseless objective makes the UCB re-ask near its incumbent (the
-    premise, asserted); min_distance forbids that, in the box and under constraints, and survives a
-    state round trip."""
+    premise, asserted); min_distance forbids that, in the box and under constraints, and
+    survives a state round trip."""
     kw = {"constraints": band6()} if constrained else {}
-
-    def run(opt, n, f=_quadratic):
-        asked = []
-        for _ in range(n):
-            x = opt.ask()
-            asked.append(x)
-            opt.tell(x, f(x))
-        return np.array(asked)
-
+    run = _run
     f = hartmann6 if constrained else _quadratic
     plain = run(BayesianOptimizer(UNIT6, seed=1, **kw), 40, f)
     # without the option: exact repeats of the incumbent in the box, near-repeats on the band

@@ -154,6 +154,7 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
 
     out = tmp_path / "a"
     assert main(["--cost", "eff", "--iters", "3", "--init", "3", "--beta", "1.5",
+                 "--min-distance", "0.02", "--ard",
                  "--restarts", "4", "--seed", "5", "--batch", "2", "--weight", "0.02",
                  "--bar-distance", "0.45", "--duration", "free", "--time-cap", "0.4",
                  "--constraint", "penalty", "--out", str(out), "--quiet", "--no-figures"]) == 0
@@ -162,7 +163,7 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     assert c["cost"] == "eff" and c["optimizer"] == "bo"
     assert (c["iters"], c["n_init"], c["seed"]) == (3, 3, 5)
     assert c["optimizer_settings"] == {"seed": 5, "beta": 1.5, "n_init": 3, "restarts": 4,
-                                       "batch_size": 2}
+                                       "batch_size": 2, "ard": True, "min_distance": 0.02}
     assert c["cost_options"] == {"weight": 0.02}
     assert c["duration"] is None and c["sim"] == {"time_cap": 0.4}
     assert c["constraint"]["mode"] == "penalty"
@@ -170,7 +171,7 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     task = PointToManifold.for_model(model, bar_distance=0.45)
     assert c["task"] == task.to_dict()
     ref = run_experiment(model, task=task, cost="eff", iters=3, n_init=3, beta=1.5, restarts=4,
-                         seed=5, batch_size=2, cost_options={"weight": 0.02},
+                         seed=5, batch_size=2, ard=True, min_distance=0.02, cost_options={"weight": 0.02},
                          sim={"time_cap": 0.4}, constraint="penalty", out_dir=tmp_path / "ref",
                          fsync=False)
     assert [e["u"] for e in run.episodes] == ref.U.tolist()

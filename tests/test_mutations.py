@@ -171,7 +171,8 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     task = PointToManifold.for_model(model, bar_distance=0.45)
     assert c["task"] == task.to_dict()
     ref = run_experiment(model, task=task, cost="eff", iters=3, n_init=3, beta=1.5, restarts=4,
-                         seed=5, batch_size=2, ard=True, min_distance=0.02, cost_options={"weight": 0.02},
+                         seed=5, batch_size=2, ard=True, min_distance=0.02,
+                         cost_options={"weight": 0.02},
                          sim={"time_cap": 0.4}, constraint="penalty", out_dir=tmp_path / "ref",
                          fsync=False)
     assert [e["u"] for e in run.episodes] == ref.U.tolist()

@@ -20,9 +20,11 @@ import warnings
 from pathlib import Path
 
 import jsonschema
+import mcap.writer
 import mujoco
 import numpy as np
 import pytest
+import zstandard
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -46,6 +48,7 @@ from arm26.recording import (
 )
 from arm26.recording import writer as recw
 from arm26.recording.codec import trajectory_header
+from arm26.recording.common import DECIMALS
 from arm26.recording.viewing import JsonRows, Viewer
 from arm26.trajectory import TIME_SERIES, Trajectory
 
@@ -155,9 +158,10 @@ def test_codec_round_trip_is_bit_exact(model, n, kinematic):
     msg = encode_trajectory(tr, 3, consts if kinematic else None)
     header, _ = trajectory_header(msg)
     jsonschema.validate(header, schemas.TRAJECTORY_HEADER_SCHEMA)
-    predicted = {c["name"] for c in header["columns"] if "predictor" in c}
+    predicted = {c["name"]: c["predictor"] for c in header["columns"] if "predictor" in c}
     assert "t" not in {c["name"] for c in header["columns"]} and header["time"] == "implicit"
-    assert predicted == ({"hand", "hand_vel", "tau"} if kinematic else set())
+    assert predicted == {"q": "integral", "qd": "integral",   # integrals of qd, qdd: always
+                         **({k: k for k in ("hand", "hand_vel", "tau")} if kinematic else {})}
     back = decode_trajectory(msg)
     assert_stored(tr, back)
     again = decode_trajectory(encode_trajectory(back, 3, consts))  # a read trajectory re-encodes
@@ -190,6 +194,8 @@ PREDICT_CONSTANTS = {"axis": [0.0, -1.0, 0.0], "shoulder": [0.0, 0.0, 0.0],
 #: predictions use IEEE-754 + - * only, so these bits are the same on every machine (a
 #: decoder computing them differently would fail the message's CRC, not return wrong values).
 PREDICT_DIGEST = "a0b11628cef6ef4fd5130839fe24cf3e650592f19b62e02f60ef4a2504f15ef3"
+#: ... and of the integral steps (the increments q and qd are predicted by) of qd and qdd.
+INTEGRAL_DIGEST = "3e3cd8be2492405f6d10211140a02dce1f02229ad0dc85ffaddc3a7b54a3a980"
 
 
 def test_predictions_are_reproducible_and_accurate(model):
@@ -207,6 +213,9 @@ def test_predictions_are_reproducible_and_accurate(model):
     p = predict.predict(PREDICT_CONSTANTS, q, qd, qdd)
     digest = hashlib.sha256(b"".join(p[k].tobytes() for k in ("hand", "hand_vel", "tau")))
     assert digest.hexdigest() == PREDICT_DIGEST
+    qd[7, 1] = 0.5 - 0.0101 * 49.0
+    steps = predict.integral_steps(np.concatenate([qd, qdd], axis=1), 0.002)
+    assert hashlib.sha256(steps.tobytes()).hexdigest() == INTEGRAL_DIGEST
     assert p["hand"][5].tolist() == [0.0, 0.0] and p["tau"][7, 0] == 0.0
     tr = arm26.simulate(model, np.full(model.n_muscles, 0.4), duration=0.2)
     p = predict.predict(predict.constants(model), tr.q, tr.qd, tr.qdd)
@@ -329,7 +338,8 @@ def test_metadata_and_environment(run_file, model):
 
 def test_official_mcap_reader_and_schemas(run_file, model):
     """mcap's own reader (CRCs checked) reads every message; every JSON message validates
-    against the schema of its channel; /arm26/state runs at 100 Hz, /tf at 50 Hz."""
+    against the schema of its channel; /arm26/state runs at 50 Hz, /tf at 25 Hz; the chunks
+    are compressed at ZSTD_LEVEL (mcap's own module is left as it was)."""
     path, trajs = run_file[0], run_file[1]
     counts: dict[str, int] = {}
     validators = {}
@@ -361,7 +371,11 @@ def test_official_mcap_reader_and_schemas(run_file, model):
                       "/arm26/scene": 4, "/arm26/state": sum(shown),
                       "/tf": sum(len(range(0, k, 2)) + (k % 2 == 0) for k in shown)}
     idx = Viewer.sample_indices(trajs[0])
-    assert np.allclose(np.diff(trajs[0].t[idx][:-1]), 0.01)      # 100 Hz
+    assert np.allclose(np.diff(trajs[0].t[idx][:-1]), 0.02)      # 50 Hz
+    assert mcap.writer.zstandard is zstandard
+    level = zstandard.ZstdCompressor(level=recw.ZSTD_LEVEL)
+    assert all(c.compression == "zstd" and c.data == level.compress(zstandard.decompress(
+        c.data, c.uncompressed_size)) for c in _chunks(path))
 
 
 def _chunks(path: Path) -> list:
@@ -391,9 +405,9 @@ def test_timeline_and_state_values(run_file, model):
             assert s["hand"]["z"] == pytest.approx(tr.hand[k, 1], abs=5e-5)
             assert s["hand"]["speed"] == pytest.approx(tr.hand_speed[k], abs=5e-6)
             assert s["u"][model.muscle_names[2]] == pytest.approx(tr.u[2], abs=5e-7)
-            for f in ("gamma", "act", "l_ce", "f_mtu"):      # the muscle arrays of "viewing"
+            for f in ("gamma", "act", "l_ce", "f_mtu"):      # shown to DECIMALS
                 assert abs(s[f][model.muscle_names[3]] - getattr(tr, f)[k, 3]) \
-                    <= VIEW_PRECISION[f] * (1 + 1e-9)
+                    <= 0.5 * 10.0 ** -DECIMALS[f] * (1 + 1e-9)
 
 
 def test_frame_transforms_match_mujoco(model):
@@ -522,6 +536,44 @@ def test_background_sync_interval(tmp_path, model, monkeypatch):
     assert messages(tmp_path / "s0.0.mcap") == messages(tmp_path / f"s{recw.SYNC_INTERVAL}.mcap")
 
 
+#: SHA-256 of everything read_run gives for tests/data/run_v4.mcap (written by the format-4
+#: recorder: 3 synthetic episodes of test_recording.synthetic, the last one failed), as the
+#: format-4 reader gave it.
+RUN_V4_DIGEST = "46cc722d1bb62cb1295e9a6140cf5b7bf7a341d31d3518f35019e201f717388d"
+
+
+def read_digest(run) -> str:
+    h = hashlib.sha256(json.dumps(run.episodes, sort_keys=True).encode())
+    for i in range(len(run)):
+        t = run.trajectory(i)
+        for k in ("t", "q", "qd", "qdd", "hand", "hand_vel", "tau", "u", "u0") + MUSCLE_FIELDS:
+            h.update(np.ascontiguousarray(getattr(t, k)).tobytes())
+        h.update(repr((t.scalar_fields(), sorted(t.meta.items()))).encode())
+    return h.hexdigest()
+
+
+def test_format_4_files_read_and_resume(tmp_path, model):
+    """A format-4 file reads as the format-4 reader read it (the muscle arrays of its
+    "viewing" episodes from /arm26/state); resumed, its episodes are copied as they are and
+    the new ones written in format 5."""
+    src = Path(__file__).parent / "data" / "run_v4.mcap"
+    run = read_run(src, validate=True)
+    assert run.format == "arm26.run/4" and run.complete and len(run) == 3
+    assert read_digest(run) == RUN_V4_DIGEST
+    path = tmp_path / "v4.mcap"
+    path.write_bytes(src.read_bytes())
+    w = RunWriter.resume(path)
+    tr = synthetic(model, 4, n=90)
+    w.write_episode(3, tr, summary(tr, 0.125))
+    w.close()
+    again = read_run(path)
+    assert again.format == "arm26.run/5" and len(again) == 4
+    for i in range(3):
+        assert_same(again.trajectory(i), run.trajectory(i))
+    assert_stored(tr, again.trajectory(3), mode="viewing")
+    assert again.episodes[3]["best_index"] == 3
+
+
 def test_muscle_series_choice_and_older_formats(tmp_path, model):
     """muscle_series is "viewing" or "exact" (else ValueError); a file of an older format (the
     format-3 recorder, kept in tools/) gets a message naming its format and what to do."""
@@ -531,7 +583,7 @@ def test_muscle_series_choice_and_older_formats(tmp_path, model):
     assert not (tmp_path / "bad.mcap").exists()
     write_run(tmp_path / "new.mcap", model, [tr], [1.0])
     meta = read_run(tmp_path / "new.mcap").metadata["arm26.recording"]
-    assert meta["muscle_series"] == "viewing" and meta["trajectory_version"] == "4"
+    assert meta["muscle_series"] == "viewing" and meta["trajectory_version"] == "5"
     sys.path.insert(0, str(Path(__file__).parents[1] / "tools"))
     try:
         import recording_v3_baseline as v3
@@ -540,7 +592,7 @@ def test_muscle_series_choice_and_older_formats(tmp_path, model):
     with v3.RunWriter(tmp_path / "v3.mcap", CONFIG, model) as w:
         w.write_episode(0, tr, summary(tr, 1.0))
     with pytest.raises(RecordingError, match=r"v3\.mcap: file format 'arm26\.run/3'.*reads "
-                                             r"arm26\.run/4 only\. Re-run"):
+                                             r"arm26\.run/4 and arm26\.run/5 only\. Re-run"):
         read_run(tmp_path / "v3.mcap")
 
 
@@ -895,9 +947,10 @@ def test_compare_trajectories(model):
     b = synthetic(model, 3, n=50, status="not_settled")
     assert compare_trajectories(stored, b)[1].startswith("status")
     # muscle arrays stored to a precision: differences within it do not count, NaN (a sample
-    # the viewing channel lacks) is not compared, an array not recorded (None) is left out
+    # not stored) is not compared, an array not recorded (None) is left out
     view = decode_trajectory(encode_trajectory(a, 0, None, muscle_series="viewing"))
-    assert np.isnan(view.act).all() and view.meta["muscle_precision"] == VIEW_PRECISION
+    assert np.isnan(view.v_ce).all() and view.meta["muscle_precision"] == VIEW_PRECISION
+    view.gamma[2] = np.nan
     assert compare_trajectories(view, a) == (0.0, "")
     view.act[:] = a.act[::5] + 4e-6
     view.f_mtu[:] = a.f_mtu[::5] - 0.04

@@ -1,15 +1,24 @@
 """A Trajectory as one binary message (``/arm26/trajectory``) and back, exactly.
 
 Layout: the 8 bytes ``ARM26TRJ``, a little-endian uint32 header length, a JSON header (schema
-``arm26.TrajectoryHeader``: ``version`` 4, ``n``, ``time``, ``muscle_every``, ``muscles``,
+``arm26.TrajectoryHeader``: ``version``, ``n``, ``time``, ``muscle_every``, ``muscles``,
 ``muscle_rows``, ``muscle_precision``, ``columns``, ``fields``, ``predict``, ``crc32``), then
-each column's bytes. Every float64 time series is stored series by series (an (n, 2) array as 2
-series of n values), each compressed by pcodec (lossless for every float64 bit pattern: NaN
-payloads, infinities, -0.0, denormals); hand, hand_vel and tau as the int64 difference between
-their ordered bits and those of their prediction from q, qd, qdd (predict.py), which pcodec
-compresses to a few bits per value. Other arrays (u, u0, non-float64 arrays) are stored raw.
+each column's bytes. Every time series is stored series by series (an (n, 2) array as 2
+series of n values), each compressed by pcodec, lossless for every float64 bit pattern (NaN
+payloads, infinities, -0.0, denormals). What a series holds:
+
+* hand, hand_vel, tau: the int64 difference between their ordered bits and those of their
+  prediction from q, qd, qdd (``"predictor"``: the name; predict.py), a few bits per value;
+* q, qd (version 5): the same against y[i-1] plus the integral of qd, qdd over the sample
+  (``"predictor": "integral"``, ``"of"``: the derivative), decoded sample by sample;
+* the muscle arrays of a "viewing" message (version 5): round(x 10^d) as int64
+  (``"decimals"``: d), read back as that integer / 10^d, the value its decimal text parses to;
+* the rest as float64 (qdd and t with pcodec's 3rd- and 4th-order differences); u, u0 and
+  arrays that are no float64 series raw.
+
 A CRC-32 of the decoded arrays' bytes guards the decoding (a prediction computed differently,
-a damaged column).
+a damaged column). Version 4 (format arm26.run/4) is the same without the integral and
+decimals columns: its "viewing" messages hold no muscle arrays (the file's /arm26/state does).
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ import zlib
 from collections.abc import Mapping
 from dataclasses import fields
 
+import numba
 import numpy as np
 from pcodec import ChunkConfig, DeltaSpec
 from pcodec import standalone as pco
@@ -27,7 +37,7 @@ from pcodec import standalone as pco
 from ..trajectory import TIME_SERIES, Trajectory
 from . import predict
 from .common import (
-    FULL_RATE_FIELDS,
+    MUSCLE_DECIMALS,
     MUSCLE_FIELDS,
     MUSCLE_SERIES,
     VIEW_PRECISION,
@@ -37,16 +47,20 @@ from .common import (
 )
 
 MAGIC = b"ARM26TRJ"
-VERSION = 4
-#: pcodec's settings, measured on the default run's episodes (docs/recording.md): level 4 is
-#: within 3 % of level 8's size at a fifth of its time; the 500 Hz float series with
-#: 4th-order differences (pcodec's automatic choice costs 25 % more time for 1.5 % fewer
-#: bytes), the residuals of the predictions without, the 100 Hz muscle series automatic.
-PCODEC_LEVEL = 4
-_FLOATS = ChunkConfig(compression_level=PCODEC_LEVEL, delta_spec=DeltaSpec.try_consecutive(4))
-_RESIDUALS = ChunkConfig(compression_level=PCODEC_LEVEL, delta_spec=DeltaSpec.no_op())
+VERSION = 5
+READ_VERSIONS = (4, 5)
+#: pcodec's level and the order of the differences it takes, measured on the default run
+#: (docs/recording.md): level 6 is within 1 % of level 8 at 3/4 of its time and 5-10 %
+#: smaller than level 4; residuals without differences; other arrays pcodec's own choice.
+PCODEC_LEVEL = 6
+_DELTA_ORDER = {"qdd": 3, "t": 4, **dict.fromkeys(MUSCLE_FIELDS, 2), "residual": 0}
+_CONFIGS = {k: ChunkConfig(compression_level=PCODEC_LEVEL, delta_spec=DeltaSpec.try_consecutive(
+    d) if d else DeltaSpec.no_op()) for k, d in _DELTA_ORDER.items()}
 _AUTO = ChunkConfig(compression_level=PCODEC_LEVEL)
 _SIGN_OFF = np.int64(0x7FFFFFFFFFFFFFFF)
+_MISSING = np.iinfo(np.int64).min          # a quantized value that is not a finite number
+#: the integral predictions, in decoding order: (field, its derivative)
+_INTEGRALS = (("qd", "qdd"), ("q", "qd"))
 #: meta keys a decoded trajectory gains (they describe the storage, not the simulation).
 STORAGE_META = ("muscle_every", "muscle_series", "muscle_precision")
 
@@ -55,6 +69,25 @@ def _ordered(x: np.ndarray) -> np.ndarray:
     """float64 bit patterns as int64 ordered like the floats (an involution on int64)."""
     i = np.ascontiguousarray(x).view(np.int64)
     return i ^ ((i >> 63) & _SIGN_OFF)
+
+
+@numba.njit(cache=True)
+def _integrate(r, steps):  # pragma: no cover (compiled)
+    """The inverse of the integral residuals: y[i] has the ordered bits of p[i] plus r[i],
+    p[i] = y[i-1] + steps[i] (0 where that is not finite, and at i = 0): one addition per
+    sample, as the encoder computed it with numpy."""
+    n, k = r.shape
+    y = np.empty((n, k))
+    bits = np.zeros(1, np.int64)
+    value = bits.view(np.float64)
+    for c in range(k):
+        for i in range(n):
+            p = y[i - 1, c] + steps[i, c] if i else 0.0
+            value[0] = p if np.isfinite(p) else 0.0
+            o = (bits[0] ^ ((bits[0] >> 63) & 0x7FFFFFFFFFFFFFFF)) + r[i, c]
+            bits[0] = o ^ ((o >> 63) & 0x7FFFFFFFFFFFFFFF)
+            y[i, c] = value[0]
+    return y
 
 
 def _muscle_step(traj: Trajectory) -> int:
@@ -78,20 +111,39 @@ def _arm(arrays: Mapping[str, np.ndarray], n: int) -> bool:
                for k in ("q", "qd", "qdd"))
 
 
+@np.errstate(invalid="ignore")
+def _quantized(x: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
+    """(round(x 10^d) as int64, _MISSING where not a finite number below 2^53; the values
+    they decode to)."""
+    v = np.rint(x * 10.0 ** d)
+    ints = np.where(np.abs(v) < 2.0 ** 53, v, _MISSING).astype(np.int64)
+    return ints, _dequantized(ints, d)
+
+
+def _dequantized(ints: np.ndarray, d: int) -> np.ndarray:
+    return np.where(ints == _MISSING, np.nan, ints / 10.0 ** d)
+
+
+def _integral_residuals(y: np.ndarray, f: np.ndarray, h: float) -> np.ndarray:
+    with np.errstate(invalid="ignore", over="ignore"):
+        p = np.zeros_like(y)
+        p[1:] = y[:-1] + predict.integral_steps(f, h)[1:]
+    return _ordered(y) - _ordered(np.where(np.isfinite(p), p, 0.0))
+
+
 def encode_trajectory(traj: Trajectory, index: int = 0, consts: dict | None = None, *,
                       muscle_series: str = "exact") -> bytes:
     """The message of ``traj`` (module docstring). ``consts``: :func:`predict.constants` of
-    the model (None: no predictions). ``muscle_series="viewing"`` leaves the muscle arrays
-    out (the run file's /arm26/state holds them to :data:`VIEW_PRECISION`)."""
+    the model (None: no kinematic predictions). ``muscle_series="viewing"`` stores gamma, act,
+    l_ce, f_mtu to :data:`MUSCLE_DECIMALS` (within :data:`VIEW_PRECISION`), not v_ce, l_mtu."""
     if muscle_series not in MUSCLE_SERIES:
         raise ValueError(f"muscle_series must be one of {MUSCLE_SERIES}, got "
                          f"{muscle_series!r}")
-    n = traj.n
-    step = _muscle_step(traj)
-    every = abs(step)
-    implicit = n == 0 or (traj.sample_dt > 0 and np.array_equal(
-        np.asarray(traj.t, dtype=np.float64).view(np.int64),
-        (np.arange(n) * float(traj.sample_dt)).view(np.int64)))
+    n, step = traj.n, _muscle_step(traj)
+    every, h = abs(step), float(traj.sample_dt)
+    implicit = n == 0 or (h > 0 and np.array_equal(np.asarray(traj.t, np.float64).view(np.int64),
+                                                    (np.arange(n) * h).view(np.int64)))
+    viewing = muscle_series == "viewing"
     arrays, scalars, tuples = {}, {}, []
     for f in fields(traj):
         v = getattr(traj, f.name)
@@ -104,36 +156,43 @@ def encode_trajectory(traj: Trajectory, index: int = 0, consts: dict | None = No
         elif v.dtype.kind not in "fiub":
             raise TypeError(f"Trajectory.{f.name}: cannot record dtype {v.dtype}")
         elif not ((f.name == "t" and implicit)
-                  or (f.name in MUSCLE_FIELDS and muscle_series == "viewing")):
+                  or (viewing and f.name in MUSCLE_FIELDS and f.name not in MUSCLE_DECIMALS)):
             a = v[::every] if f.name in MUSCLE_FIELDS and step > 0 else v
             arrays[f.name] = np.ascontiguousarray(a.astype(a.dtype.newbyteorder("<"), copy=False))
+    arm = _arm(arrays, n)
     pred = predict.predict(consts, arrays["q"], arrays["qd"], arrays["qdd"]) if (
-        consts and _arm(arrays, n)) else {}
+        consts and arm) else {}
+    integral = dict(_INTEGRALS) if arm and h > 0 else {}
     columns, blobs, crc = [], [], 0
     for name, a in arrays.items():
-        crc = zlib.crc32(a, crc)
         col = {"name": name, "dtype": a.dtype.str, "shape": list(a.shape)}
+        s, config = a, _CONFIGS.get(name, _AUTO)
+        if viewing and name in MUSCLE_DECIMALS and a.dtype == np.float64:
+            col["decimals"] = MUSCLE_DECIMALS[name]
+            s, a = _quantized(a, col["decimals"])
+        elif name in pred and pred[name].shape == a.shape:
+            col["predictor"], config = name, _CONFIGS["residual"]
+            s = _ordered(a) - _ordered(pred[name])
+        elif name in integral:
+            col.update(predictor="integral", of=integral[name])
+            s, config = _integral_residuals(a, arrays[integral[name]], h), _CONFIGS["residual"]
+        crc = zlib.crc32(np.ascontiguousarray(a), crc)
         if name in TIME_SERIES and a.dtype == np.float64 and a.ndim >= 1:
-            if name in pred and pred[name].shape == a.shape:
-                col["predictor"] = name
-                a = _ordered(a) - _ordered(pred[name])
-            series = a.reshape(a.shape[0], int(np.prod(a.shape[1:]))).T
-            config = (_RESIDUALS if "predictor" in col else _FLOATS
-                      if name in FULL_RATE_FIELDS else _AUTO)
-            parts = [pco.simple_compress(np.ascontiguousarray(s), config) for s in series]
-            col.update(codec="pcodec", sizes=[len(p) for p in parts])
+            blob = pco.simple_compress(np.ascontiguousarray(s.reshape(len(a), -1).T).ravel()
+                                       if a.size else s.ravel(), config)
+            col["codec"] = "pcodec"
         else:
-            parts = [a.tobytes()]
-            col.update(codec="raw", sizes=[len(parts[0])])
+            blob, col["codec"] = a.tobytes(), "raw"
+        col["sizes"] = [len(blob)]
         columns.append(col)
-        blobs += parts
+        blobs.append(blob)
     header = {"version": VERSION, "index": int(index), "n": n,
               "time": "implicit" if implicit else "column", "muscle_every": every,
               "muscles": muscle_series, "muscle_rows": len(range(0, n, every)),
-              "muscle_precision": (VIEW_PRECISION if muscle_series == "viewing"
+              "muscle_precision": (VIEW_PRECISION if viewing
                                    else dict.fromkeys(MUSCLE_FIELDS, 0.0)),
               "columns": columns, "fields": _plain(scalars), "tuple_fields": tuples,
-              "predict": consts if pred else None, "crc32": crc}
+              **({"predict": consts} if pred else {}), "crc32": crc}
     head = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
     return b"".join([MAGIC, struct.pack("<I", len(head)), head, *blobs])
 
@@ -144,19 +203,22 @@ def trajectory_header(data: bytes) -> tuple[dict, int]:
         raise ValueError("not an arm26 trajectory message")
     (size,) = struct.unpack_from("<I", data, 8)
     header = json.loads(data[12:12 + size])
-    if header.get("version") != VERSION:
+    if header.get("version") not in READ_VERSIONS:
         raise ValueError(f"trajectory message version {header.get('version')!r}, this "
-                         f"reader decodes version {VERSION}")
+                         f"reader decodes versions {READ_VERSIONS}")
     return header, 12 + size
 
 
 def decode_trajectory(data: bytes) -> Trajectory:
     """The Trajectory of a message: the arrays as stored (the muscle arrays at their 100 Hz
-    rows; NaN in a "viewing" message, which the run file's reader fills in)."""
+    rows; NaN where not stored: v_ce and l_mtu of a "viewing" message, every muscle array of
+    a version-4 "viewing" message, which the run file's reader fills in)."""
     header, pos = trajectory_header(data)
-    n, rows = int(header["n"]), int(header["muscle_rows"])
+    n, rows, cols = int(header["n"]), int(header["muscle_rows"]), header["columns"]
+    f = dict(header["fields"])
+    h = float(_unplain(f.get("sample_dt")))
     arrays: dict[str, np.ndarray] = {}
-    for col in header["columns"]:
+    for col in cols:
         shape, dtype = tuple(col["shape"]), np.dtype(col["dtype"])
         parts = []
         for size in col["sizes"]:
@@ -164,15 +226,23 @@ def decode_trajectory(data: bytes) -> Trajectory:
             pos += size
         if col["codec"] == "raw":
             a = np.frombuffer(parts[0], dtype=dtype).reshape(shape).copy()
-        else:
-            empty = np.zeros(0, np.int64 if "predictor" in col else dtype)
-            series = [empty if s is None else s for s in map(pco.simple_decompress, parts)]
-            a = np.stack(series, axis=1).reshape(shape) if series else np.zeros(shape, dtype)
+        else:            # the series one after the other, in one or (version 4) k blobs
+            ints = "predictor" in col or "decimals" in col
+            values = [np.zeros(0, np.int64 if ints else dtype) if s is None else s
+                      for s in map(pco.simple_decompress, parts)]
+            k = int(np.prod(shape[1:]))
+            a = np.concatenate(values).reshape(k, shape[0]).T.reshape(shape).copy()
+        if "decimals" in col:
+            a = _dequantized(a, col["decimals"])
         arrays[col["name"]] = a
-    if header["predict"]:
+    for col in reversed(cols):                # qd (from qdd) before q (from qd)
+        if col.get("predictor") == "integral":
+            steps = predict.integral_steps(arrays[col["of"]], h)
+            arrays[col["name"]] = _integrate(arrays[col["name"]], steps)
+    if header.get("predict"):
         pred = predict.predict(header["predict"], arrays["q"], arrays["qd"], arrays["qdd"])
-        for col in header["columns"]:
-            if "predictor" in col:
+        for col in cols:
+            if col.get("predictor") in pred:
                 bits = arrays[col["name"]] + _ordered(pred[col["predictor"]])
                 arrays[col["name"]] = _ordered(bits).view(np.float64)
     crc = 0
@@ -180,7 +250,6 @@ def decode_trajectory(data: bytes) -> Trajectory:
         crc = zlib.crc32(np.ascontiguousarray(a), crc)
     if crc != header["crc32"]:
         raise ValueError("the decoded arrays fail their CRC-32")
-    f = dict(header["fields"])
     for name in header["tuple_fields"]:
         f[name] = tuple(f[name])
     f["meta"] = {**_unplain(f.get("meta") or {}), "muscle_every": header["muscle_every"],

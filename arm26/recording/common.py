@@ -17,7 +17,9 @@ import numpy as np
 from ..trajectory import Trajectory
 
 #: Format identifier stored in the metadata; bump on an incompatible change.
-FORMAT = "arm26.run/4"
+FORMAT = "arm26.run/5"
+#: Formats read_run reads (format 4: the muscle arrays of a "viewing" file in /arm26/state).
+READABLE = ("arm26.run/4", FORMAT)
 TOPIC_RUN = "/arm26/run"
 TOPIC_EPISODE = "/arm26/episode"
 TOPIC_TRAJECTORY = "/arm26/trajectory"
@@ -28,27 +30,31 @@ TOPIC_TF = "/tf"
 #: as the MCAP specification asks.
 TRAJECTORY_ENCODING = "x-arm26-columns"
 MODEL_ATTACHMENT = "model.xml"
-#: Rate of the viewing channels [Hz] (every k-th trajectory sample, k = round(1/(rate dt))).
-VIEW_RATE = 100.0
-#: /tf holds every this many-th viewing sample (and the last): 50 Hz.
+#: Rate of the stored muscle arrays [Hz]: every muscle_every-th sample (5 at 2 ms).
+MUSCLE_RATE = 100.0
+#: Rate of /arm26/state [Hz] (every k-th sample, k = round(1/(rate dt)), and the last).
+VIEW_RATE = 50.0
+#: /tf holds every this many-th /arm26/state sample (and the last): 25 Hz.
 TF_EVERY = 2
 #: Pause between consecutive episodes on the file's timeline [s].
 EPISODE_GAP = 0.5
 GAP_NS = int(round(EPISODE_GAP * 1e9))
 #: Stored at every sample, exactly: what every cost, constraint and measure reads.
 FULL_RATE_FIELDS = ("q", "qd", "qdd", "hand", "hand_vel", "tau")
-#: The per-muscle arrays: at the viewing rate (every ``muscle_every``-th sample from t = 0).
+#: The per-muscle arrays: at MUSCLE_RATE (every ``muscle_every``-th sample from t = 0).
 MUSCLE_FIELDS = ("gamma", "act", "l_ce", "v_ce", "l_mtu", "f_mtu")
 #: Where a run file keeps the muscle arrays (RunWriter's ``muscle_series``).
 MUSCLE_SERIES = ("viewing", "exact")
-#: Decimals of the viewing channels' numbers (SI units), chosen near what a plot or the 3D
-#: view can show; the muscle values double as the muscle arrays of a "viewing" file.
-DECIMALS = {"episode": 0, "t": 3, "q": 4, "qd": 2, "tau": 2, "pos": 4, "speed": 5, "u": 6,
-            "gamma": 5, "act": 5, "l_ce": 5, "f_mtu": 1, "time": 0, "trans": 5, "rot": 4}
-#: The muscle arrays of a "viewing" file: the largest rounding error of each (half a unit of
-#: its last decimal in /arm26/state); None: not in the viewing channel (NaN when read).
+#: The muscle arrays of a "viewing" file, rounded to these decimals (SI units); the others
+#: are not stored (NaN when read).
+MUSCLE_DECIMALS = {"gamma": 5, "act": 5, "l_ce": 5, "f_mtu": 1}
+#: ... so each is within half a unit of its last decimal; None: not stored.
 VIEW_PRECISION: dict[str, float | None] = {
-    f: (0.5 * 10.0 ** -DECIMALS[f] if f in DECIMALS else None) for f in MUSCLE_FIELDS}
+    f: (0.5 * 10.0 ** -MUSCLE_DECIMALS[f] if f in MUSCLE_DECIMALS else None)
+    for f in MUSCLE_FIELDS}
+#: Decimals of the viewing channels' numbers, near what a plot or the 3D view shows.
+DECIMALS = {"episode": 0, "t": 3, "q": 4, "qd": 2, "tau": 2, "pos": 4, "speed": 5, "u": 6,
+            "gamma": 3, "act": 3, "l_ce": 4, "f_mtu": 0, "time": 0, "trans": 5, "rot": 4}
 
 
 class RecordingError(ValueError):
@@ -56,16 +62,16 @@ class RecordingError(ValueError):
 
 
 def muscle_every(sample_dt: float) -> int:
-    """Row step of the stored muscle series: samples at :data:`VIEW_RATE` (5 at 2 ms)."""
-    return max(1, int(round(1.0 / (VIEW_RATE * sample_dt)))) if sample_dt > 0 else 1
+    """Row step of the stored muscle arrays: samples at :data:`MUSCLE_RATE` (5 at 2 ms)."""
+    return max(1, int(round(1.0 / (MUSCLE_RATE * sample_dt)))) if sample_dt > 0 else 1
 
 
 def muscle_time(traj: Trajectory) -> np.ndarray:
     """Sample times of the muscle arrays of ``traj``: ``traj.t[::traj.meta["muscle_every"]]``
     for a trajectory read from a run file, ``traj.t`` for a full-resolution one."""
-    k = int(traj.meta.get("muscle_every", 1)) if traj.meta else 1
     if traj.act.shape[0] == traj.n:
         return traj.t
+    k = int((traj.meta or {}).get("muscle_every", 1))
     return traj.t[::k][:traj.act.shape[0]]
 
 
@@ -87,12 +93,10 @@ def _plain(obj: Any, strings: bool = True) -> Any:
         return int(obj)
     if obj is None or isinstance(obj, str):
         return obj
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist(), strings)
+    if isinstance(obj, np.ndarray | list | tuple):
+        return [_plain(x, strings) for x in obj]
     if isinstance(obj, Mapping):
         return {str(k): _plain(v, strings) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_plain(x, strings) for x in obj]
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"cannot record a value of type {type(obj).__name__}: {obj!r}")
@@ -115,49 +119,36 @@ def _dumps(obj: Any) -> str:
     return json.dumps(_plain(obj), separators=(",", ":"), allow_nan=False)
 
 
-def _viewer_safe(v: Any) -> bool:
-    """Whether v fits a typed schema field and a JSON viewer holds it exactly: not null, finite
-    floats, integers within 2^53."""
-    if v is None:
-        return False
-    if isinstance(v, float):
-        return math.isfinite(v)
-    if isinstance(v, int) and not isinstance(v, bool):
-        return abs(v) <= 2 ** 53
+def _fits(v: Any, schema: dict | None) -> bool:
+    """Whether a JavaScript viewer holds v exactly (no null, finite floats, integers within
+    2^53) and v is what the typed schema field, if any, describes."""
+    t = (schema or {}).get("type")
     if isinstance(v, list):
-        return all(_viewer_safe(x) for x in v)
-    return True
-
-
-def _pointer(path: str, key: str) -> str:
-    return f"{path}/{key.replace('~', '~0').replace('/', '~1')}"
-
-
-def _fits(v: Any, schema: dict) -> bool:
-    """Whether v is what the typed schema field describes, exactly for a JSON viewer."""
-    t = schema.get("type")
-    if t == "array":
-        return isinstance(v, list) and all(_fits(x, schema.get("items", {})) for x in v)
-    if t in ("number", "integer"):
-        return (_viewer_safe(v) and isinstance(v, int | float) and not isinstance(v, bool)
-                and (t == "number" or isinstance(v, int)))
-    return isinstance(v, {"string": str, "boolean": bool}.get(t, object)) and v is not None
+        return t in (None, "array") and all(_fits(x, (schema or {}).get("items")) for x in v)
+    if v is None or isinstance(v, float) and not math.isfinite(v):
+        return False
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 2 ** 53:
+        return False
+    kinds = {"number": (int, float), "integer": (int,), "string": (str,), "boolean": (bool,),
+             "array": ()}
+    return t is None or (isinstance(v, kinds.get(t, object))
+                         and (t not in ("number", "integer") or not isinstance(v, bool)))
 
 
 def _split(obj: Mapping, path: str, out: list[str], props: dict) -> dict:
     clean = {}
     for k, v in obj.items():
-        k = str(k)
-        field = props.get(k)
+        k, field = str(k), props.get(str(k))
+        at = f"{path}/{k.replace('~', '~0').replace('/', '~1')}"       # a JSON pointer
         if isinstance(v, Mapping) and (field or {}).get("type", "object") == "object":
-            clean[k] = _split(v, _pointer(path, k), out, (field or {}).get("properties", {}))
+            clean[k] = _split(v, at, out, (field or {}).get("properties", {}))
             continue
         if not isinstance(v, str | float | bool | int | type(None)):
             v = _plain(v, strings=False)
-        if _fits(v, field) if field else _viewer_safe(v):
+        if _fits(v, field):
             clean[k] = v
         else:
-            out.append(f"{_pointer(path, k)} {json.dumps(v, separators=(',', ':'))}")
+            out.append(f"{at} {json.dumps(v, separators=(',', ':'))}")
     return clean
 
 
@@ -188,44 +179,34 @@ def message_value(data: bytes | str) -> dict:
 
 
 # --------------------------------------------------------------------------- environment
-def _git_commit() -> dict[str, str]:
-    """Commit and dirty flag of the checkout holding this package, if it is one."""
-    root = Path(__file__).resolve().parents[2]
-    out: dict[str, str] = {}
+def _git(*args: str) -> str | None:
+    """Output of a git command in the checkout holding this package, None if it fails."""
     try:
-        r = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                           text=True, timeout=5)
-        if r.returncode == 0:
-            out["git_commit"] = r.stdout.strip()
-            r = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
-                                "--untracked-files=no"], capture_output=True, text=True,
-                               timeout=5)
-            if r.returncode == 0:
-                out["git_dirty"] = "true" if r.stdout.strip() else "false"
+        r = subprocess.run(["git", "-C", str(Path(__file__).resolve().parents[2]), *args],
+                           capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.SubprocessError):
-        pass
-    return out
+        return None
+    return r.stdout.strip() if r.returncode == 0 else None
 
 
 def environment() -> dict[str, str]:
     """Versions and provenance recorded with every run (MCAP metadata ``arm26.environment``)."""
-    from importlib.metadata import PackageNotFoundError, version
+    from importlib.metadata import version
 
     import mujoco
     import scipy
 
     from .. import __version__
 
-    def dist(name: str) -> str:
-        try:
-            return version(name)
-        except PackageNotFoundError:  # pragma: no cover
-            return "unknown"
-
     env = {"arm26_version": __version__, "mujoco_version": mujoco.__version__,
            "numpy_version": np.__version__, "scipy_version": str(scipy.__version__),
-           "mcap_version": dist("mcap"), "pcodec_version": dist("pcodec"),
+           "mcap_version": version("mcap"), "pcodec_version": version("pcodec"),
            "python_version": platform.python_version(), "platform": platform.platform(),
            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    env.update(_git_commit())
+    commit = _git("rev-parse", "HEAD")
+    dirty = _git("status", "--porcelain", "--untracked-files=no") if commit else None
+    if commit:
+        env["git_commit"] = commit
+    if dirty is not None:
+        env["git_dirty"] = "true" if dirty else "false"
     return env

@@ -1,13 +1,16 @@
-"""Predictions of hand, hand_vel and tau from q, qd, qdd, for the codec (codec.py).
+"""The predictions the codec (codec.py) subtracts: hand, hand_vel and tau from q, qd, qdd; q
+and qd by integrating qd and qdd.
 
 hand and hand_vel are the arm's kinematics of q and qd; tau is, away from the joint limits, the
-inverse dynamics of the two rigid segments, tau = M(q) qdd + c(q, qd) + g(q). The codec stores
+inverse dynamics of the two rigid segments, tau = M(q) qdd + c(q, qd) + g(q): the codec stores
 the difference between a value's bits and its prediction's, a few units in the last place
-instead of ~20 bits of noise. The decoder must compute the same prediction bit for bit on any
-machine, so everything here is IEEE-754 +, -, * one numpy operation at a time from constants
-stored in the message: no libm sin/cos (they differ by an ulp between processors and
-libraries), no BLAS, no reductions. sin and cos are a fixed range reduction and Taylor
-polynomials, within about 1 ulp of libm's.
+instead of ~20 bits of noise. q and qd are predicted sample by sample from the previous value
+and the derivative (:func:`integral_steps`); the solver's dense output leaves ~20 bits there.
+The decoder must compute the same prediction bit for bit on any machine, so everything here
+is IEEE-754 +, -, * one numpy operation at a time from constants stored in the message: no
+libm sin/cos (they differ by an ulp between processors and libraries), no BLAS, no
+reductions. sin and cos are a fixed range reduction and Taylor polynomials, within about 1
+ulp of libm's.
 """
 
 from __future__ import annotations
@@ -24,6 +27,26 @@ _TWO_OVER_PI = 6.36619772367581382433e-01
 _SIN_C = tuple((-1.0) ** k / math.factorial(2 * k + 1) for k in range(1, 10))
 _COS_C = tuple((-1.0) ** k / math.factorial(2 * k) for k in range(1, 10))
 DYNAMICS_KEYS = ("J1", "J2", "K", "AB", "AxB", "Pw", "aPw", "Bw", "aBw")
+#: Adams-Moulton (4th order) weights of f[i], f[i-1], f[i-2], f[i-3]; measured on the default
+#: run against orders 2-6: the smallest residuals of q (from qd) and qd (from qdd).
+AM4 = (9 / 24, 19 / 24, -5 / 24, 1 / 24)
+
+
+@np.errstate(invalid="ignore", over="ignore")
+def integral_steps(f: np.ndarray, h: float) -> np.ndarray:
+    """The predicted increments y[i] - y[i-1] of the integral y of f (n, k): h times the AM4
+    sum for rows i >= 3, the trapezoid h (f[i] + f[i-1]) / 2 for rows 1 and 2, 0 for row 0."""
+    n = f.shape[0]
+    out = np.zeros_like(f)
+    m = min(3, n)
+    if m > 1:
+        out[1:m] = h * (0.5 * f[1:m] + 0.5 * f[:m - 1])
+    if n > 3:
+        acc = AM4[0] * f[3:]
+        for j in range(1, 4):
+            acc = acc + AM4[j] * f[3 - j:n - j]
+        out[3:] = h * acc
+    return out
 
 
 @np.errstate(invalid="ignore", over="ignore")

@@ -28,15 +28,15 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Chunk, Message, Metadata
-from mcap.stream_reader import breakup_chunk, get_chunk_data_stream
+from mcap.records import Attachment, Channel, Chunk, Metadata
+from mcap.stream_reader import get_chunk_data_stream
 
 from ..model import ArmModel, load_model_from_string
 from ..trajectory import Trajectory
-from .codec import decode_trajectory
+from .codec import decode_trajectory, trajectory_header
 from .common import (
-    FORMAT,
     MODEL_ATTACHMENT,
+    READABLE,
     TOPIC_EPISODE,
     TOPIC_RUN,
     TOPIC_STATE,
@@ -76,11 +76,6 @@ class _Index:
     note: str = ""                       # why the file is not complete
 
 
-def _read_chunk(f, chunk: _Chunk) -> list:
-    """The records of a chunk (mcap's parser), its CRC checked."""
-    return breakup_chunk(_chunk_record(f, chunk), validate_crc=True)
-
-
 def _chunk_record(f, chunk: _Chunk) -> Chunk:
     """The chunk record at ``chunk.offset``, its lengths checked against each other (mcap's
     parser accepts a records length beyond the record, and zstd ignores what follows a
@@ -95,10 +90,11 @@ def _chunk_record(f, chunk: _Chunk) -> Chunk:
     return rec
 
 
-def _chunk_messages(f, chunk: _Chunk) -> list[tuple[int, int, bytes]]:
-    """(channel id, log time, data) of a chunk's messages, its CRC checked: mcap's
-    decompression, then a plain walk of the records (``breakup_chunk`` builds a Message
-    object field by field: ~15 ms for the ~700 of a viewing chunk)."""
+def _chunk_messages(f, chunk: _Chunk, channels: dict | None = None
+                    ) -> list[tuple[int, int, bytes]]:
+    """(channel id, log time, data) of a chunk's messages, its CRC checked (its Channel records
+    into ``channels``): mcap's decompression, then a plain walk of the records (mcap's
+    ``breakup_chunk`` builds a Message object field by field, ~10 ms per viewing chunk)."""
     stream, size = get_chunk_data_stream(_chunk_record(f, chunk), validate_crc=True)
     data = stream.read(size)
     out, pos = [], 0
@@ -107,6 +103,9 @@ def _chunk_messages(f, chunk: _Chunk) -> list[tuple[int, int, bytes]]:
         if op == Opcode.MESSAGE:
             channel, _, log_time = struct.unpack_from("<HIQ", data, pos + 9)
             out.append((channel, log_time, data[pos + 31:pos + 9 + length]))
+        elif op == Opcode.CHANNEL and channels is not None:
+            rec = Channel.read(ReadDataStream(io.BytesIO(data[pos + 9:pos + 9 + length])))
+            channels[rec.id] = rec
         pos += 9 + length
     if pos != size:
         raise McapError("chunk records overrun the chunk")
@@ -171,11 +170,7 @@ def _scan(f, size: int) -> _Index:
         f.seek(pos)
     for chunk in idx.chunks:                    # channels are in the first chunk(s)
         if not idx.channels or not chunk.channels:
-            for rec in _read_chunk(f, chunk):
-                if isinstance(rec, Channel):
-                    idx.channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    chunk.channels.add(rec.channel_id)
+            chunk.channels.update(c for c, _, _ in _chunk_messages(f, chunk, idx.channels))
     return idx
 
 
@@ -221,12 +216,12 @@ class Run:
                                  "found: not an arm26 run file, or cut short inside its "
                                  "header")
         self.format = meta["arm26.config"].get("format", "")
-        if self.format != FORMAT:
+        if self.format not in READABLE:
             raise RecordingError(
                 f"{path}: file format {self.format or 'unknown'!r}; this version of arm26 "
-                f"reads {FORMAT} only. Re-run the experiment to record it again, or read the "
-                "file with the arm26 release that wrote it (format arm26.run/3: the recorder "
-                "kept in tools/recording_v3_baseline.py)")
+                f"reads {' and '.join(READABLE)} only. Re-run the experiment to record it "
+                "again, or read the file with the arm26 release that wrote it (format "
+                "arm26.run/3: the recorder kept in tools/recording_v3_baseline.py)")
         try:
             self.config: dict = _unplain(json.loads(meta["arm26.config"]["config"]))
         except (KeyError, ValueError) as exc:
@@ -357,7 +352,7 @@ class Run:
                                  "simulator, settings or a damaged recording")
         return fresh
 
-    def _stored_trajectory(self, i: int, fill: bool = True) -> Trajectory:
+    def _stored_trajectory(self, i: int) -> Trajectory:
         n = len(self)
         if not -n <= i < n:
             raise IndexError(f"{self.path}: episode {i} out of range (0..{n - 1})")
@@ -368,7 +363,8 @@ class Run:
             if len(data) != 1:
                 raise ValueError(f"{len(data)} trajectory messages")
             traj = decode_trajectory(data[0])
-            if fill and traj.meta.get("muscle_series") == "viewing":
+            header = trajectory_header(data[0])[0]
+            if header["version"] == 4 and header["muscles"] == "viewing":
                 t0 = self._refs[i].log_time
                 _fill_muscles(traj, [(t - t0, d) for topic, t, d in msgs if topic == TOPIC_STATE])
         except _ERRORS as exc:
@@ -378,8 +374,8 @@ class Run:
 
 
 def _fill_muscles(traj: Trajectory, state: list[tuple[int, bytes]]) -> None:
-    """The muscle arrays of a "viewing" trajectory from its /arm26/state messages (time since
-    the episode's start [ns], JSON)."""
+    """The muscle arrays of a format-4 "viewing" trajectory from its 100 Hz /arm26/state
+    messages (time since the episode's start [ns], JSON)."""
     k = int(traj.meta["muscle_every"])
     rows = traj.act.shape[0]
     pos = np.array([t for t, _ in state], dtype=np.float64) / (float(traj.sample_dt) * 1e9 * k)

@@ -89,7 +89,7 @@ CONFIG_FIELDS: dict = {
     "literals": _LITERALS,
 }
 RUN_FIELDS: dict = {
-    "format": ("string", "file format (arm26.run/4)"),
+    "format": ("string", "file format (arm26.run/5)"),
     "config": (CONFIG_FIELDS, "the run configuration (exactly: metadata arm26.config)"),
     "config_json": ("string", "the whole configuration as JSON text"),
     "environment": ({k: ("string", "") for k in (
@@ -127,7 +127,7 @@ RUN_SCHEMA = _top("arm26.Run", RUN_FIELDS, ("format", "config_json", "environmen
 
 
 def state_schema(joint_names: Sequence[str], muscle_names: Sequence[str]) -> dict:
-    """``/arm26/state`` (100 Hz): the arm and its muscles at one sample, every value a number
+    """``/arm26/state`` (50 Hz): the arm and its muscles at one sample, every value a number
     at a fixed path named after the model's joints and muscles (``q.elbow``, ``f_mtu.SAV``)."""
     def named(names, unit, what):
         return ({n: ("number", f"{what} of {n} [{unit}]") for n in names}, f"{what} [{unit}]")
@@ -159,7 +159,7 @@ TRAJECTORY_HEADER_SCHEMA = {
     "description": "magic 'ARM26TRJ', uint32 LE header length, this JSON, then the columns "
                    "(docs/recording.md)",
     "properties": {
-        "version": {"type": "integer", "enum": [4]}, "index": {"type": "integer"},
+        "version": {"type": "integer", "enum": [4, 5]}, "index": {"type": "integer"},
         "n": {"type": "integer"}, "time": {"type": "string", "enum": ["implicit", "column"]},
         "muscle_every": {"type": "integer"}, "muscle_rows": {"type": "integer"},
         "muscles": {"type": "string", "enum": ["exact", "viewing"]},
@@ -170,12 +170,13 @@ TRAJECTORY_HEADER_SCHEMA = {
             "name": {"type": "string"}, "dtype": {"type": "string"},
             "shape": {"type": "array", "items": {"type": "integer"}},
             "codec": {"type": "string", "enum": ["pcodec", "raw"]},
-            "predictor": {"type": "string", "enum": ["hand", "hand_vel", "tau"]},
+            "predictor": {"type": "string", "enum": ["hand", "hand_vel", "tau", "integral"]},
+            "of": {"type": "string"}, "decimals": {"type": "integer"},
             "sizes": {"type": "array", "items": {"type": "integer"}}},
             "required": ["name", "dtype", "shape", "codec", "sizes"],
             "additionalProperties": False}}},
     "required": ["version", "index", "n", "time", "muscle_every", "muscle_rows", "muscles",
-                 "muscle_precision", "columns", "fields", "tuple_fields", "predict", "crc32"],
+                 "muscle_precision", "columns", "fields", "tuple_fields", "crc32"],
     "additionalProperties": False,
 }
 

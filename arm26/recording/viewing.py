@@ -1,10 +1,11 @@
-"""The Foxglove channels of an episode: ``/arm26/state`` (100 Hz), ``/tf`` (50 Hz,
+"""The Foxglove channels of an episode: ``/arm26/state`` (50 Hz), ``/tf`` (25 Hz,
 ``foxglove.FrameTransforms``) and ``/arm26/scene`` (once, ``foxglove.SceneUpdate``).
 
-/arm26/state and /tf are JSON with fixed decimals (common.DECIMALS). Their ~700 messages per
-episode are rendered for all rows at once with numpy (:class:`JsonRows`): each number is a
-right-aligned field of one width per episode, so every message of an episode has the same
-length and zstd finds the repeated text at one offset.
+They are for looking at a run, so they hold nothing the trajectory message does not: their
+numbers are rounded to fixed decimals (common.DECIMALS) at rates a plot or the 3D view needs.
+Their ~400 messages per episode are rendered for all rows at once (:class:`JsonRows`): each
+number is a right-aligned field of one width per episode, so every message of an episode has
+the same length and zstd finds the repeated text at one offset.
 """
 
 from __future__ import annotations
@@ -102,6 +103,18 @@ def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v + w * t + np.cross(u, t)
 
 
+def _hinge(pos, quat, jpos, axis, ref: float) -> tuple:
+    """(pos, quat, ref, u, w, p) of a frame turning by th about the unit ``axis`` through
+    ``jpos`` (both in its own frame): its pose in the parent is position pos + (1 - cos th) u
+    - sin th w (Rodrigues: the anchor stays put) and rotation cos(th/2) quat + sin(th/2) p
+    (quat times the rotation quaternion (cos(th/2), sin(th/2) axis))."""
+    pos, quat, jpos, axis = (np.array(v, dtype=float) for v in (pos, quat, jpos, axis))
+    u = _quat_rotate(quat, jpos - axis * (axis @ jpos))
+    w = _quat_rotate(quat, np.cross(axis, jpos))
+    p = np.concatenate([[-(quat[1:] @ axis)], quat[0] * axis + np.cross(quat[1:], axis)])
+    return pos, quat, ref, u, w, p
+
+
 class Viewer:
     """Builds the viewing messages of one model."""
 
@@ -110,107 +123,95 @@ class Viewer:
 
         m = model.mj_model
         self.model = model
-        D = DECIMALS
 
-        def by_name(names, key: str) -> dict:
-            return dict.fromkeys(names, D[key])
+        def named(names, key: str) -> dict:
+            return dict.fromkeys(names, DECIMALS[key])
 
         self.state = JsonRows({
-            "episode": D["episode"], "t": D["t"],
-            **{k: by_name(model.joint_names, k) for k in ("q", "qd", "tau")},
-            "hand": {"x": D["pos"], "z": D["pos"], "speed": D["speed"]},
-            **{k: by_name(model.muscle_names, k) for k in ("u", "gamma", "act", "l_ce", "f_mtu")}})
+            "episode": DECIMALS["episode"], "t": DECIMALS["t"],
+            **{k: named(model.joint_names, k) for k in ("q", "qd", "tau")},
+            "hand": {"x": DECIMALS["pos"], "z": DECIMALS["pos"], "speed": DECIMALS["speed"]},
+            **{k: named(model.muscle_names, k) for k in ("u", "gamma", "act", "l_ce", "f_mtu")}})
 
         def frame(b: int) -> str:          # a body's frame: its joint's name, or the body's
+            joints = [j for j in range(m.njnt) if m.jnt_bodyid[j] == b]
             if b == 0:
                 return "world"
-            for j in range(m.njnt):
-                if m.jnt_bodyid[j] == b:
-                    return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
+            if joints:
+                j = joints[0]
+                return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
             return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}"
 
         self.frame = frame
-        # per frame: parent, child, joint (-1: fixed), position and quaternion in the parent
+        # per frame: parent, child, joint (-1: fixed), the pose in the parent (position,
+        # quaternion) at the reference angle, and the constants of frame_poses
         self.frames = []
         for b in range(1, m.nbody):
-            joints = [j for j in range(m.njnt) if m.jnt_bodyid[j] == b]
-            self.frames.append((frame(int(m.body_parentid[b])), frame(b),
-                                joints[0] if joints else -1, m.body_pos[b].copy(),
-                                m.body_quat[b].copy()))
+            j = next((j for j in range(m.njnt) if m.jnt_bodyid[j] == b), -1)
+            joint = (m.jnt_pos[j], m.jnt_axis[j], float(m.qpos0[m.jnt_qposadr[j]])) if j >= 0 \
+                else (np.zeros(3), np.zeros(3), 0.0)
+            self.frames.append((frame(int(m.body_parentid[b])), frame(b), j,
+                                *_hinge(m.body_pos[b], m.body_quat[b], *joint)))
         sid = model.hand_site_id
-        self.frames.append((frame(int(m.site_bodyid[sid])), "hand", -1, m.site_pos[sid].copy(),
-                            m.site_quat[sid].copy()))
-        self._jnt = [(m.jnt_pos[j].copy(), m.jnt_axis[j].copy(),
-                      float(m.qpos0[m.jnt_qposadr[j]])) for j in range(m.njnt)]
+        self.frames.append((frame(int(m.site_bodyid[sid])), "hand", -1,
+                            *_hinge(m.site_pos[sid], m.site_quat[sid], np.zeros(3),
+                                    np.zeros(3), 0.0)))
         self.tf = JsonRows({"transforms": [
-            {"timestamp": {"sec": D["time"], "nsec": D["time"]}, "parent_frame_id": parent,
-             "child_frame_id": child, "translation": dict.fromkeys("xyz", D["trans"]),
-             "rotation": dict.fromkeys("xyzw", D["rot"])} for parent, child, *_ in self.frames]})
+            {"timestamp": {"sec": DECIMALS["time"], "nsec": DECIMALS["time"]},
+             "parent_frame_id": parent, "child_frame_id": child,
+             "translation": dict.fromkeys("xyz", DECIMALS["trans"]),
+             "rotation": dict.fromkeys("xyzw", DECIMALS["rot"])}
+            for parent, child, *_ in self.frames]})
         self._scene = json.dumps(self._entities(m, mujoco), separators=(",", ":"))
 
-    # ----------------------------------------------------------------- transforms
     def frame_poses(self, q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per frame, translation (n, 3) and rotation quaternion (n, 4; w, x, y, z) relative
         to its parent, for joint angles ``q`` (n, n_joints)."""
-        n = q.shape[0]
-        out = []
-        for _, _, j, pos, quat in self.frames:
+        n, out = q.shape[0], []
+        for _, _, j, pos, quat, ref, u, w, p in self.frames:
             if j < 0:
                 out.append((np.broadcast_to(pos, (n, 3)), np.broadcast_to(quat, (n, 4))))
                 continue
-            jpos, axis, ref = self._jnt[j]
-            half = 0.5 * (q[:, j] - ref)
-            rq = np.empty((n, 4))
-            rq[:, 0] = np.cos(half)
-            rq[:, 1:] = np.sin(half)[:, None] * axis
-            w, x, y, z = quat
-            rot = rq @ np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]]).T
-            if not jpos.any():
-                out.append((np.broadcast_to(pos, (n, 3)), rot))
-                continue
-            # the body turns about the joint anchor: p = pos + quat (jpos - R jpos)
-            shift = jpos - _quat_rotate(rq, np.broadcast_to(jpos, (n, 3)))
-            out.append((pos + _quat_rotate(np.broadcast_to(quat, (n, 4)), shift), rot))
+            th = q[:, j] - ref
+            out.append((pos + np.outer(1.0 - np.cos(th), u) - np.outer(np.sin(th), w),
+                        np.outer(np.cos(0.5 * th), quat) + np.outer(np.sin(0.5 * th), p)))
         return out
 
-    # ----------------------------------------------------------------- scene
     def _entities(self, m, mujoco) -> list[dict]:
         """The model's visible geoms (group < 3) and the hand site, as SceneEntity dicts."""
         by_frame: dict[str, dict[str, list]] = {}
 
-        def prim(pos, quat, size, rgba, **extra) -> dict:
-            return {"pose": {"position": dict(zip("xyz", map(float, pos), strict=True)),
-                             "orientation": {"x": float(quat[1]), "y": float(quat[2]),
-                                             "z": float(quat[3]), "w": float(quat[0])}},
-                    "size": dict(zip("xyz", map(float, size), strict=True)), **extra,
-                    "color": dict(zip("rgba", map(float, rgba), strict=True))}
+        def xyz(v, keys="xyz") -> dict:
+            return dict(zip(keys, map(float, v), strict=True))
 
-        def entity(name: str) -> dict[str, list]:
-            return by_frame.setdefault(name, {k: [] for k in (
+        def add(frame: str, kind: str, pos, quat, size, rgba, **extra) -> None:
+            entity = by_frame.setdefault(frame, {k: [] for k in (
                 "metadata", "arrows", "cubes", "spheres", "cylinders", "lines", "triangles",
                 "texts", "models")})
+            entity[kind].append({"pose": {"position": xyz(pos),
+                                          "orientation": xyz([*quat[1:], quat[0]], "xyzw")},
+                                 "size": xyz(size), **extra, "color": xyz(rgba, "rgba")})
 
         for g in range(m.ngeom):
             if m.geom_group[g] >= 3 or m.geom_rgba[g, 3] <= 0:
                 continue
-            ent = entity(self.frame(int(m.geom_bodyid[g])))
+            f = self.frame(int(m.geom_bodyid[g]))
             pos, quat, size, rgba = m.geom_pos[g], m.geom_quat[g], m.geom_size[g], m.geom_rgba[g]
             t = int(m.geom_type[g])     # a numpy int is not `in` a tuple of mjtGeom members
             if t == mujoco.mjtGeom.mjGEOM_BOX:
-                ent["cubes"].append(prim(pos, quat, 2 * size, rgba))
+                add(f, "cubes", pos, quat, 2 * size, rgba)
             elif t == mujoco.mjtGeom.mjGEOM_SPHERE:
-                ent["spheres"].append(prim(pos, quat, [2 * size[0]] * 3, rgba))
+                add(f, "spheres", pos, quat, [2 * size[0]] * 3, rgba)
             elif t in (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE):
                 r, h = size[0], size[1]
-                ent["cylinders"].append(prim(pos, quat, [2 * r, 2 * r, 2 * h], rgba,
-                                             bottom_scale=1.0, top_scale=1.0))
-                if t == mujoco.mjtGeom.mjGEOM_CAPSULE:
-                    for s in (-1.0, 1.0):
-                        end = pos + _quat_rotate(quat, np.array([0.0, 0.0, s * h]))
-                        ent["spheres"].append(prim(end, quat, [2 * r] * 3, rgba))
+                add(f, "cylinders", pos, quat, [2 * r, 2 * r, 2 * h], rgba, bottom_scale=1.0,
+                    top_scale=1.0)
+                for s in (-1.0, 1.0) if t == mujoco.mjtGeom.mjGEOM_CAPSULE else ():
+                    end = pos + _quat_rotate(quat, np.array([0.0, 0.0, s * h]))
+                    add(f, "spheres", end, quat, [2 * r] * 3, rgba)
         sid = self.model.hand_site_id
-        entity("hand")["spheres"].append(prim([0, 0, 0], [1, 0, 0, 0],
-                                              [2 * m.site_size[sid, 0]] * 3, m.site_rgba[sid]))
+        add("hand", "spheres", [0, 0, 0], [1, 0, 0, 0], [2 * m.site_size[sid, 0]] * 3,
+            m.site_rgba[sid])
         return [{"timestamp": "@stamp@", "frame_id": f, "id": f"arm26/{f}",
                  "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True, **e}
                 for f, e in by_frame.items()]
@@ -222,7 +223,6 @@ class Viewer:
         return (f'{{"deletions":[{{"timestamp":{stamp},"type":1,"id":""}}],"entities":'
                 f'{self._scene.replace(chr(34) + "@stamp@" + chr(34), stamp)}}}').encode()
 
-    # ----------------------------------------------------------------- per-sample messages
     @staticmethod
     def sample_indices(traj: Trajectory) -> np.ndarray:
         """Indices of the samples shown at :data:`VIEW_RATE` (always including the last)."""
@@ -246,18 +246,16 @@ class Viewer:
         one episode's /arm26/state and /tf: ``(times, state, tf_times, tf)``. Samples with
         a non-finite value (a failed episode's last rows) are left out."""
         idx = self.sample_indices(traj)
-        times = t0_ns + np.round(traj.t[idx] * 1e9).astype(np.int64)
         X = self.state_rows(traj, idx, episode)
         ok = self.state.finite_rows(X)
-        idx, times, X = idx[ok], times[ok], X[ok]
-        rows = np.arange(0, idx.size, TF_EVERY)
-        if idx.size and rows[-1] != idx.size - 1:
-            rows = np.append(rows, idx.size - 1)
-        tf_times = times[rows]
-        sec, nsec = np.divmod(tf_times, 1_000_000_000)
-        cols = []
-        for trans, rot in self.frame_poses(traj.q[idx[rows]]):
-            cols += [sec[:, None], nsec[:, None], trans, rot[:, 1:], rot[:, :1]]
-        T = np.concatenate(cols, axis=1) if rows.size else np.zeros((0, 9 * len(self.frames)))
+        idx, X = idx[ok], X[ok]
+        times = t0_ns + np.round(traj.t[idx] * 1e9).astype(np.int64)
+        rows = np.unique(np.append(np.arange(0, idx.size, TF_EVERY), idx.size - 1)
+                         ) if idx.size else idx
+        sec, nsec = np.divmod(times[rows], 1_000_000_000)
+        cols = [sec[:, None], nsec[:, None]]
+        T = np.concatenate([c for trans, rot in self.frame_poses(traj.q[idx[rows]])
+                            for c in (*cols, trans, rot[:, 1:], rot[:, :1])], axis=1
+                           ) if rows.size else np.zeros((0, 9 * len(self.frames)))
         good = self.tf.finite_rows(T)
-        return times, self.state.render(X), tf_times[good], self.tf.render(T[good])
+        return times, self.state.render(X), times[rows][good], self.tf.render(T[good])

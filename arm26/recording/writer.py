@@ -19,10 +19,11 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import mcap.writer
 import numpy as np
+import zstandard
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
-from mcap.writer import CompressionType, Writer
 
 from ..model import ArmModel
 from ..trajectory import Trajectory
@@ -32,6 +33,7 @@ from .common import (
     FORMAT,
     GAP_NS,
     MODEL_ATTACHMENT,
+    MUSCLE_RATE,
     MUSCLE_SERIES,
     TF_EVERY,
     TOPIC_EPISODE,
@@ -51,27 +53,42 @@ from .viewing import Viewer
 
 #: Seconds between the background fdatasyncs (RunWriter's ``sync_interval``).
 SYNC_INTERVAL = 1.0
+#: zstd level of the chunks: mcap 1.6 compresses at zstd's default, 3, and has no parameter
+#: for it; level 1 takes half the time and on the viewing JSON is 17 % smaller.
+ZSTD_LEVEL = 1
 _fdatasync = getattr(os, "fdatasync", os.fsync)
 _monotonic = time.monotonic
 _RECORD = [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
            ("log", "<u8"), ("publish", "<u8")]
 
 
-class _Writer(Writer):
-    """``mcap.writer.Writer`` with :meth:`add_messages`, many messages on one channel in one
-    call: ~700 messages per episode through ``add_message`` cost ~8 ms, most of a run's time
-    budget for recording. It appends the same records and index entries as ``add_message``
-    would, to the chunk in progress; this relies on the private ``_Writer__chunk_builder``
-    and ``_Writer__statistics`` of mcap 1.6 (pinned in pyproject.toml; the tests read the
-    files back with ``mcap.reader`` and compare)."""
+class _Zstd:
+    """Stands in for the ``zstandard`` module in ``mcap.writer`` while :class:`_Writer`
+    finishes a chunk (mcap 1.6 calls ``zstandard.compress(data)`` there)."""
+
+    compress = staticmethod(zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress)
+
+
+class _Writer(mcap.writer.Writer):
+    """``mcap.writer.Writer`` with chunks compressed at :data:`ZSTD_LEVEL` and
+    :meth:`add_messages`, many messages on one channel in one call (~400 messages per episode
+    through ``add_message`` cost ~4 ms, a third of the time budget for recording). This relies
+    on mcap 1.6's private ``_Writer__chunk_builder`` and ``_Writer__statistics`` (pinned in
+    pyproject.toml; the tests read the files back with ``mcap.reader`` and compare)."""
+
+    def flush(self) -> None:
+        mcap.writer.zstandard = _Zstd
+        try:
+            super().flush()
+        finally:
+            mcap.writer.zstandard = zstandard
 
     def add_messages(self, channel_id: int, times: Sequence[int], payloads, sequence: int = 0
                      ) -> None:
-        """``payloads``: a list of bytes, or the rows of an (n, L) uint8 array."""
+        """The records and index entries ``add_message`` would append to the chunk in
+        progress; ``payloads``: a list of bytes, or the rows of an (n, L) uint8 array."""
         if not len(payloads):
             return
-        builder = self._Writer__chunk_builder
-        stats = self._Writer__statistics
         times = np.asarray(times, dtype=np.int64)
         if not isinstance(payloads, np.ndarray):
             if len({len(p) for p in payloads}) > 1:          # not from this package's writer
@@ -81,26 +98,21 @@ class _Writer(Writer):
             payloads = np.frombuffer(b"".join(payloads), np.uint8).reshape(len(times), -1)
         n, size = payloads.shape
         head = np.zeros(n, dtype=_RECORD)
-        head["op"], head["length"], head["channel"] = 5, 22 + size, channel_id
-        head["sequence"] = sequence
-        head["log"] = head["publish"] = times
+        head["op"], head["length"], head["channel"] = Opcode.MESSAGE, 22 + size, channel_id
+        head["sequence"], head["log"], head["publish"] = sequence, times, times
         records = np.empty((n, 31 + size), dtype=np.uint8)
         records[:, :31] = head.view(np.uint8).reshape(n, 31)
         records[:, 31:] = payloads
+        builder, stats = self._Writer__chunk_builder, self._Writer__statistics
         offsets = builder.count + (31 + size) * np.arange(n, dtype=np.int64)
         builder.record_writer.write(records)
         lo, hi = int(times.min()), int(times.max())
-        if builder.num_messages == 0:
-            builder.message_start_time = lo
-        builder.message_start_time = min(builder.message_start_time, lo)
-        builder.message_end_time = max(builder.message_end_time, hi)
+        for rec, count in ((builder, builder.num_messages), (stats, stats.message_count)):
+            rec.message_start_time = min(rec.message_start_time, lo) if count else lo
+            rec.message_end_time = max(rec.message_end_time, hi)
         builder.num_messages += n
         builder.message_indices.setdefault(channel_id, _MessageIndex(channel_id, [])
                                            ).records.append(np.stack([times, offsets], axis=1))
-        if stats.message_count == 0:
-            stats.message_start_time = lo
-        stats.message_start_time = min(stats.message_start_time, lo)
-        stats.message_end_time = max(stats.message_end_time, hi)
         stats.channel_message_counts[channel_id] += n
         stats.message_count += n
 
@@ -133,9 +145,8 @@ class RunWriter:
         overwrite: replace an existing file (default: FileExistsError).
         fsync, sync_interval: ``fdatasync`` in the background after an episode when the last
             sync is at least ``sync_interval`` s old (0: every episode), and at close.
-        muscle_series: ``"viewing"`` (default): the per-muscle arrays are kept once, in the
-            100 Hz ``/arm26/state``, to :data:`VIEW_PRECISION`; ``"exact"``: also exactly
-            (float64 at 100 Hz) in the trajectory message.
+        muscle_series: ``"viewing"`` (default): the per-muscle arrays gamma, act, l_ce, f_mtu
+            at 100 Hz to :data:`VIEW_PRECISION`; ``"exact"``: all six exactly (float64).
     """
 
     def __init__(self, path: str | Path, config: Mapping[str, Any], model: ArmModel, *,
@@ -182,8 +193,7 @@ class RunWriter:
 
         self._tmp = self.path.with_name(self.path.name + ".tmp")
         self._file = open(self._tmp, "wb")  # noqa: SIM115 (kept open for the run)
-        w = self._mcap = _Writer(self._file, chunk_size=1 << 62,
-                                 compression=CompressionType.ZSTD)
+        w = self._mcap = _Writer(self._file, chunk_size=1 << 62)
         w.start(profile="", library=f"arm26/{__version__} mcap-python")
         model = self.model
         w.add_metadata("arm26.config", {
@@ -198,7 +208,8 @@ class RunWriter:
         w.add_metadata("arm26.model", model_meta)
         w.add_metadata("arm26.recording", {
             "muscle_series": self.muscle_series, "trajectory_version": str(VERSION),
-            "view_rate": repr(VIEW_RATE), "tf_every": str(TF_EVERY)})
+            "muscle_rate": repr(MUSCLE_RATE), "view_rate": repr(VIEW_RATE),
+            "tf_every": str(TF_EVERY)})
         for r in resumes:
             w.add_metadata("arm26.resume", r)
         w.add_attachment(0, 0, MODEL_ATTACHMENT, "application/xml", model.xml.encode())
@@ -261,12 +272,11 @@ class RunWriter:
             s["endpoint"] = [float(x) for x in traj.endpoint]
         J = float(s["J_total"])
         best, best_i = self._best
-        is_best = J < best  # NaN never becomes the best
-        if is_best:
+        if J < best:                          # NaN never becomes the best
             best, best_i = J, index
         s.setdefault("best_so_far", best if best_i >= 0 else J)
         s.setdefault("best_index", best_i if best_i >= 0 else index)
-        s.setdefault("is_best", bool(is_best))
+        s.setdefault("is_best", best_i == index)
         self._best = (best, best_i)
         s["t_start_ns"] = self._t_next_ns
         s["t_start"] = self._t_next_ns / 1e9
@@ -302,17 +312,15 @@ class RunWriter:
         t0 = self._t_next_ns
         data = encode_trajectory(traj, index, self._consts, muscle_series=self.muscle_series)
         times, state, tf_times, tf = self._viewer.messages(traj, index, t0)
-        groups = [[(TOPIC_TRAJECTORY, [t0], [data])],
-                  [(TOPIC_SCENE, [t0], [self._viewer.scene(t0)]), (TOPIC_STATE, times, state),
-                   (TOPIC_TF, tf_times, tf)],
-                  [(TOPIC_EPISODE, [t0], [summary_bytes])]]
         self._wait_sync()
-        self._write_chunks(groups, index)
+        self._write_chunks([[(TOPIC_TRAJECTORY, [t0], [data])],
+                            [(TOPIC_SCENE, [t0], [self._viewer.scene(t0)]),
+                             (TOPIC_STATE, times, state), (TOPIC_TF, tf_times, tf)],
+                            [(TOPIC_EPISODE, [t0], [summary_bytes])]], index)
         if self._fsync and _monotonic() - self._last_sync >= self.sync_interval:
             self._last_sync = _monotonic()
             self._pending = self._pool.submit(_fdatasync, self._file.fileno())
-        self.episodes.append(message_value(summary_bytes))
-        self._t_next_ns = t0 + int(round(s["duration"] * 1e9)) + GAP_NS
+        self._after_episode(message_value(summary_bytes))
         return self.episodes[-1]
 
     def _write_chunks(self, groups: list, index: int) -> None:
@@ -323,6 +331,13 @@ class RunWriter:
             self._mcap.flush()
         if self._live:
             self._live.log([m for g in groups for m in g])
+
+    def _after_episode(self, s: dict) -> None:
+        """Advance the writer past a recorded episode summary (write_episode, resume, bench)."""
+        if float(s["J_total"]) < self._best[0]:
+            self._best = (float(s["J_total"]), int(s["index"]))
+        self.episodes.append(s)
+        self._t_next_ns = int(s["t_start_ns"]) + int(round(float(s["duration"]) * 1e9)) + GAP_NS
 
     def close(self, status: str = "finished") -> None:
         """Write the MCAP summary section and footer and close the file (idempotent)."""
@@ -356,14 +371,6 @@ class RunWriter:
         from .resume import resume
 
         return resume(cls, path, **kwargs)
-
-    def _after_episode(self, s: dict) -> None:
-        """Advance the writer past a recorded episode summary (resume, bench)."""
-        J = float(s["J_total"])
-        if J < self._best[0]:
-            self._best = (J, int(s["index"]))
-        self.episodes.append(s)
-        self._t_next_ns = int(s["t_start_ns"]) + int(round(float(s["duration"]) * 1e9)) + GAP_NS
 
 
 def channels(model: ArmModel) -> dict[str, tuple[str, str, dict, str]]:

@@ -16,9 +16,10 @@ Two measurements, each in one process, recording on and off alternated:
   machine), the same in wall time, and the time spent inside ``RunWriter.write_episode``;
 * bytes per episode, split into the trajectory chunk, the viewing channels and the summary
   (each with its message indexes), per second of movement, and the projected size of a
-  600-episode run file; the trajectory message split into the full-rate block (q, qd, qdd,
-  hand, hand_vel, tau, u) and the exact 100 Hz muscle block (what ``--muscle-series exact``
-  adds), and the viewing chunk into /arm26/state, /tf, /arm26/scene and message indexes.
+  600-episode run file; the trajectory message of a "viewing" file (q, qd, qdd, hand,
+  hand_vel, tau, u at every sample, the muscle arrays at 100 Hz to VIEW_PRECISION) and what
+  ``--muscle-series exact`` adds (all six muscle arrays exactly), and the viewing chunk split
+  into /arm26/state, /tf, /arm26/scene and message indexes.
 
 The stimulations: ``--mix random`` (default) draws u uniformly from [0, 1]^6; ``--mix
 optimiser`` takes the u sequence a GP-UCB optimiser (optim.BayesianOptimizer, cost je, the
@@ -100,13 +101,26 @@ def _optimiser_stimulations(arm26, model, n: int, seed: int, duration) -> np.nda
 
 def _measure_runs(model, iters: int, repeat: int, seed: int, scratch: Path) -> dict:
     """Wall and CPU seconds of ``repeat`` runs of the experiment with recording and as many
-    without (alternating which goes first), and the time the recorded runs spent recording.
-    Both from the start of the run to the closed file; the result a run builds afterwards from
-    its file (which reads it back) is left out of both."""
+    without (alternating which goes first), and the time the recorded runs spent recording:
+    ``record`` (wall, in write_episode) and ``rec_cpu`` (CPU of the thread in write_episode
+    and of the background syncs). Both from the start of the run to the closed file; the
+    result a run builds afterwards from its file (which reads it back) is left out of both."""
     from unittest import mock
 
     from . import experiment
     from .recording import RunWriter
+    from .recording import writer as recw
+
+    spent = [0.0]
+
+    def timed(f):
+        def call(*a, **k):
+            c = time.thread_time()
+            try:
+                return f(*a, **k)
+            finally:
+                spent[0] += time.thread_time() - c
+        return call
 
     class SummariesOnly(RunWriter):
         """Keeps the episode summaries, as the run loop reads them, but writes no episode."""
@@ -117,7 +131,7 @@ def _measure_runs(model, iters: int, repeat: int, seed: int, scratch: Path) -> d
             return s
 
     out: dict[str, list[float]] = {"wall_on": [], "cpu_on": [], "wall_off": [], "cpu_off": [],
-                                   "record": []}
+                                   "record": [], "rec_cpu": []}
     for r in range(repeat):
         for on in ((True, False) if r % 2 == 0 else (False, True)):
             print(f"  ... run {r + 1}/{repeat} {'with' if on else 'without'} recording "
@@ -127,6 +141,12 @@ def _measure_runs(model, iters: int, repeat: int, seed: int, scratch: Path) -> d
                 if not on:
                     stack.enter_context(mock.patch.object(experiment, "RunWriter",
                                                           SummariesOnly))
+                else:
+                    spent[0] = 0.0
+                    stack.enter_context(mock.patch.object(
+                        RunWriter, "write_episode", timed(RunWriter.write_episode)))
+                    stack.enter_context(mock.patch.object(recw, "_fdatasync",
+                                                          timed(recw._fdatasync)))
                 stack.enter_context(mock.patch.object(
                     experiment, "_result", lambda *a: SimpleNamespace(timings=a[5])))
                 t0, c0 = time.perf_counter(), time.process_time()
@@ -137,6 +157,7 @@ def _measure_runs(model, iters: int, repeat: int, seed: int, scratch: Path) -> d
             out[f"cpu_{key}"].append(time.process_time() - c0)
             if on:
                 out["record"].append(res.timings["record"])
+                out["rec_cpu"].append(spent[0])
             path.unlink()
     return out
 
@@ -180,25 +201,27 @@ def file_breakdown(path: Path) -> dict[str, int]:
 
 def block_sizes(trajs, model) -> dict[str, float]:
     """Mean compressed bytes per episode of the trajectory message's parts, as RunWriter
-    encodes them (pcodec, then the chunk's zstd): ``full`` the message without the muscle
-    arrays, ``muscle`` what the exact 100 Hz muscle block adds; and of the viewing chunk:
+    encodes them (pcodec, then the chunk's zstd): ``full`` the message of a "viewing" file,
+    ``muscle`` what the exact 100 Hz muscle arrays add; and of the viewing chunk:
     ``state``, ``tf``, ``scene`` (each compressed alone, with their record headers) and
     ``index`` (their message indexes, 16 bytes per message)."""
     import zstandard
 
     from .recording import codec, predict, viewing
+    from .recording.writer import ZSTD_LEVEL
 
+    compress = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress
     consts, viewer = predict.constants(model), viewing.Viewer(model)
     out = dict.fromkeys(("full", "muscle", "state", "tf", "scene", "index"), 0.0)
     for k, traj in enumerate(trajs):
-        sizes = {mode: len(zstandard.compress(codec.encode_trajectory(
+        sizes = {mode: len(compress(codec.encode_trajectory(
             traj, k, consts, muscle_series=mode))) for mode in ("viewing", "exact")}
         out["full"] += sizes["viewing"]
         out["muscle"] += sizes["exact"] - sizes["viewing"]
         times, state, tf_times, tf = viewer.messages(traj, k, 0)
         for key, rows in (("state", state), ("tf", tf)):
-            out[key] += len(zstandard.compress(b"".join(b"\0" * 31 + bytes(r) for r in rows)))
-        out["scene"] += len(zstandard.compress(viewer.scene(0)))
+            out[key] += len(compress(b"".join(b"\0" * 31 + bytes(r) for r in rows)))
+        out["scene"] += len(compress(viewer.scene(0)))
         out["index"] += 16 * (times.size + tf_times.size + 1)
     return {key: v / max(len(trajs), 1) for key, v in out.items()}
 
@@ -318,18 +341,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"    overhead, wall time    {run_wall:8.1%}")
         print(f"    overhead, CPU time     {overhead:8.1%}   target <= {TARGET_OVERHEAD:.0%}: "
               f"{mark}")
+        direct = statistics.median(r / (c - r) for r, c in zip(runs["rec_cpu"], runs["cpu_on"],
+                                                               strict=True))
+        print(f"    recording's own CPU    {direct:8.1%}   (in write_episode and the background "
+              f"syncs, {med['rec_cpu']:.2f} s, against the rest of the same run: load-proof)")
     print(f"  bytes per episode        {per_ep / 1e3:8.1f} kB  ({per_s / 1e3:.1f} kB per second "
           "of movement)")
     for key in ("trajectory", "viewing", "summary"):
         print(f"    {key:<22} {parts[key] / n_ep / 1e3:8.1f} kB")
         if key == "trajectory":
-            print(f"      full-rate block      {blocks['full'] / 1e3:8.1f} kB  (q qd qdd hand "
-                  "hand_vel tau u, header)")
-            print(f"      exact muscle block   {blocks['muscle'] / 1e3:8.1f} kB  "
+            print(f"      viewing file         {blocks['full'] / 1e3:8.1f} kB  (q qd qdd hand "
+                  "hand_vel tau u; muscles to VIEW_PRECISION, 100 Hz)")
+            print(f"      exact file, more     {blocks['muscle'] / 1e3:8.1f} kB  "
                   f"({'stored' if args.muscle_series == 'exact' else 'not stored'}: "
                   "muscle_series exact)")
         if key == "viewing":
-            for sub, what in (("state", "/arm26/state, 100 Hz"), ("tf", "/tf, 50 Hz"),
+            for sub, what in (("state", "/arm26/state, 50 Hz"), ("tf", "/tf, 25 Hz"),
                               ("scene", "/arm26/scene"), ("index", "message indexes")):
                 print(f"      {sub:<20} {blocks[sub] / 1e3:8.1f} kB  ({what})")
     print(f"    chunk indexes          {parts['chunk_indexes'] / n_ep / 1e3:8.1f} kB  (in the "

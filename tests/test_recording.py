@@ -195,7 +195,7 @@ PREDICT_CONSTANTS = {"axis": [0.0, -1.0, 0.0], "shoulder": [0.0, 0.0, 0.0],
 #: decoder computing them differently would fail the message's CRC, not return wrong values).
 PREDICT_DIGEST = "a0b11628cef6ef4fd5130839fe24cf3e650592f19b62e02f60ef4a2504f15ef3"
 #: ... and of the integral steps (the increments q and qd are predicted by) of qd and qdd.
-INTEGRAL_DIGEST = "3e3cd8be2492405f6d10211140a02dce1f02229ad0dc85ffaddc3a7b54a3a980"
+INTEGRAL_DIGEST = "2fd63299aa2d9cdf90f6c4c925cf8a54debab09e3e5a8fe1ef776ad6d2a8b3f2"
 
 
 def test_predictions_are_reproducible_and_accurate(model):

@@ -1,18 +1,8 @@
-"""One MCAP file per optimisation run (format ``arm26.run/4``; docs/recording.md).
-
-The package, one concern per module:
-
-* ``writer``: :class:`RunWriter`, on ``mcap.writer.Writer`` (three chunks per episode, each
-  finished with the writer's ``flush()``: a kill loses at most the episode in flight);
-* ``reader``: :func:`read_run` and :class:`Run`, on ``mcap.reader`` (plus a record walk for
-  files cut short);
-* ``codec``: a Trajectory to the ``/arm26/trajectory`` message and back, exactly (pcodec);
-* ``predict``: the reproducible predictions of hand, hand_vel and tau the codec subtracts;
-* ``viewing``: the Foxglove channels ``/arm26/state``, ``/tf``, ``/arm26/scene``;
-* ``schemas``: every channel's schema (Foxglove's published ones vendored in ``foxglove/``);
-* ``resume``: continuing an interrupted run; ``verify``: re-simulation checks;
-* ``live``: streaming to a running Foxglove app (optional, ``arm26[live]``);
-* ``common``: names, constants, the error type, JSON conventions.
+"""One MCAP file per optimisation run (format ``arm26.run/5``; docs/recording.md), one concern
+per module: ``writer`` (RunWriter, on mcap's Writer; resume), ``reader`` (read_run, Run),
+``codec`` (the lossless trajectory message) with ``predict`` (the predictions it subtracts),
+``viewing`` (the Foxglove channels), ``schemas``, ``verify`` (re-simulation checks), ``live``
+(streaming to Foxglove, optional), ``common`` (names, constants, the error, JSON).
 """
 
 from .codec import decode_trajectory, encode_trajectory

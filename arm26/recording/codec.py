@@ -1,24 +1,17 @@
 """A Trajectory as one binary message (``/arm26/trajectory``) and back, exactly.
 
-Layout: the 8 bytes ``ARM26TRJ``, a little-endian uint32 header length, a JSON header (schema
-``arm26.TrajectoryHeader``: ``version``, ``n``, ``time``, ``muscle_every``, ``muscles``,
-``muscle_rows``, ``muscle_precision``, ``columns``, ``fields``, ``predict``, ``crc32``), then
-each column's bytes. Every time series is stored series by series (an (n, 2) array as 2
-series of n values), each compressed by pcodec, lossless for every float64 bit pattern (NaN
-payloads, infinities, -0.0, denormals). What a series holds:
-
-* hand, hand_vel, tau: the int64 difference between their ordered bits and those of their
-  prediction from q, qd, qdd (``"predictor"``: the name; predict.py), a few bits per value;
-* q, qd (version 5): the same against y[i-1] plus the integral of qd, qdd over the sample
-  (``"predictor": "integral"``, ``"of"``: the derivative), decoded sample by sample;
-* the muscle arrays of a "viewing" message (version 5): round(x 10^d) as int64
-  (``"decimals"``: d), read back as that integer / 10^d, the value its decimal text parses to;
-* the rest as float64 (qdd and t with pcodec's 3rd- and 4th-order differences); u, u0 and
-  arrays that are no float64 series raw.
-
-A CRC-32 of the decoded arrays' bytes guards the decoding (a prediction computed differently,
-a damaged column). Version 4 (format arm26.run/4) is the same without the integral and
-decimals columns: its "viewing" messages hold no muscle arrays (the file's /arm26/state does).
+Layout: ``ARM26TRJ``, a little-endian uint32 header length, a JSON header (schema
+``arm26.TrajectoryHeader``), then the columns' bytes. A float64 time series column is one
+pcodec blob of its series one after the other, lossless for every bit pattern (NaN payloads,
+infinities, -0.0, denormals). What it holds: for hand, hand_vel, tau the int64 difference
+between their ordered bits and those of their prediction from q, qd, qdd (``"predictor"``: the
+name), for q and qd the same against y[i-1] plus the integral of qd, qdd over the sample
+(``"predictor": "integral"``, decoded sample by sample; predict.py), a few bits per value; the
+muscle arrays of a "viewing" message round(x 10^d) as int64 (``"decimals"``), read back as the
+value their decimal text parses to; the rest the values (qdd, t with pcodec's 3rd- and
+4th-order differences). Other arrays (u, u0) are stored raw. A CRC-32 of the decoded arrays
+guards the decoding. Version 4 (format arm26.run/4): one blob per series, no integral or
+decimals columns (its "viewing" messages hold no muscle arrays: its /arm26/state does).
 """
 
 from __future__ import annotations

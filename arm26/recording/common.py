@@ -193,20 +193,15 @@ def environment() -> dict[str, str]:
     """Versions and provenance recorded with every run (MCAP metadata ``arm26.environment``)."""
     from importlib.metadata import version
 
-    import mujoco
-    import scipy
-
     from .. import __version__
 
-    env = {"arm26_version": __version__, "mujoco_version": mujoco.__version__,
-           "numpy_version": np.__version__, "scipy_version": str(scipy.__version__),
-           "mcap_version": version("mcap"), "pcodec_version": version("pcodec"),
+    env = {"arm26_version": __version__,
+           **{f"{d}_version": version(d) for d in ("mujoco", "numpy", "scipy", "mcap", "pcodec")},
            "python_version": platform.python_version(), "platform": platform.platform(),
            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     commit = _git("rev-parse", "HEAD")
-    dirty = _git("status", "--porcelain", "--untracked-files=no") if commit else None
     if commit:
-        env["git_commit"] = commit
-    if dirty is not None:
-        env["git_dirty"] = "true" if dirty else "false"
+        dirty = _git("status", "--porcelain", "--untracked-files=no")
+        env.update(git_commit=commit, **({} if dirty is None else {
+            "git_dirty": "true" if dirty else "false"}))
     return env

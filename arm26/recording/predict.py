@@ -35,17 +35,13 @@ AM4 = (9 / 24, 19 / 24, -5 / 24, 1 / 24)
 @np.errstate(invalid="ignore", over="ignore")
 def integral_steps(f: np.ndarray, h: float) -> np.ndarray:
     """The predicted increments y[i] - y[i-1] of the integral y of f (n, k): h times the AM4
-    sum for rows i >= 3, the trapezoid h (f[i] + f[i-1]) / 2 for rows 1 and 2, 0 for row 0."""
-    n = f.shape[0]
-    out = np.zeros_like(f)
-    m = min(3, n)
-    if m > 1:
-        out[1:m] = h * (0.5 * f[1:m] + 0.5 * f[:m - 1])
-    if n > 3:
-        acc = AM4[0] * f[3:]
-        for j in range(1, 4):
-            acc = acc + AM4[j] * f[3 - j:n - j]
-        out[3:] = h * acc
+    sum (f before row 0 taken as f[0]); 0 for row 0."""
+    g = np.concatenate([f[:1]] * 3 + [f])
+    acc = AM4[0] * g[3:]
+    for j in range(1, 4):
+        acc = acc + AM4[j] * g[3 - j:len(g) - j]
+    out = h * acc
+    out[:1] = 0.0
     return out
 
 

@@ -1,13 +1,12 @@
 """read_run and Run: a run file read back, on ``mcap.reader``.
 
-A closed file is indexed from its MCAP summary section (``SeekingReader.get_summary``, after
-checking the summary's CRC). A file without an intact summary (a run killed, a disk full, a
-damaged summary) is indexed by :func:`_scan`, the one piece of MCAP reading done here: it walks
-the top-level records up to the first incomplete one, reading record headers only. Either way
-only the episode summaries are decoded up front; a trajectory is read when asked for. Every
-chunk is checked against its CRC when it is read, and every trajectory against the CRC-32 of
-its arrays, so damage raises :class:`RecordingError` naming the episode instead of returning
-wrong numbers.
+A closed file is indexed from its summary section (``SeekingReader.get_summary``, once the
+footer's CRC of it checks): the chunk offsets stay right when a chunk is damaged. Other
+files (a run killed, a disk full, a damaged summary section) are indexed by :func:`_scan`,
+what mcap's readers cannot do: a walk over the record headers up to the first incomplete
+record. Only the episode summaries are decoded up front, trajectories when asked for. Every
+chunk is checked against its CRC when read, every trajectory against the CRC-32 of its
+arrays: damage raises :class:`RecordingError` naming the episode, never wrong numbers.
 """
 
 from __future__ import annotations
@@ -76,10 +75,13 @@ class _Index:
     note: str = ""                       # why the file is not complete
 
 
-def _chunk_record(f, chunk: _Chunk) -> Chunk:
-    """The chunk record at ``chunk.offset``, its lengths checked against each other (mcap's
-    parser accepts a records length beyond the record, and zstd ignores what follows a
-    frame)."""
+def _chunk_messages(f, chunk: _Chunk, channels: dict | None = None
+                    ) -> list[tuple[int, int, bytes]]:
+    """(channel id, log time, data) of a chunk's messages (its Channel records into
+    ``channels``): the chunk record's lengths checked against each other (mcap's parser
+    accepts a records length beyond the record, and zstd ignores what follows a frame), mcap's
+    decompression and CRC check, then a plain walk of the records (mcap's ``breakup_chunk``
+    builds a Message object field by field, ~10 ms per viewing chunk)."""
     f.seek(chunk.offset)
     op, length = struct.unpack("<BQ", f.read(9))
     body = f.read(length) if op == Opcode.CHUNK and length < 1 << 40 else b""
@@ -87,15 +89,7 @@ def _chunk_record(f, chunk: _Chunk) -> Chunk:
     at = 32 + len(rec.compression.encode()) if rec else 0
     if rec is None or struct.unpack_from("<Q", body, at)[0] != length - at - 8:
         raise McapError(f"damaged chunk record at byte {chunk.offset}")
-    return rec
-
-
-def _chunk_messages(f, chunk: _Chunk, channels: dict | None = None
-                    ) -> list[tuple[int, int, bytes]]:
-    """(channel id, log time, data) of a chunk's messages, its CRC checked (its Channel records
-    into ``channels``): mcap's decompression, then a plain walk of the records (mcap's
-    ``breakup_chunk`` builds a Message object field by field, ~10 ms per viewing chunk)."""
-    stream, size = get_chunk_data_stream(_chunk_record(f, chunk), validate_crc=True)
+    stream, size = get_chunk_data_stream(rec, validate_crc=True)
     data = stream.read(size)
     out, pos = [], 0
     while pos < size:
@@ -104,8 +98,8 @@ def _chunk_messages(f, chunk: _Chunk, channels: dict | None = None
             channel, _, log_time = struct.unpack_from("<HIQ", data, pos + 9)
             out.append((channel, log_time, data[pos + 31:pos + 9 + length]))
         elif op == Opcode.CHANNEL and channels is not None:
-            rec = Channel.read(ReadDataStream(io.BytesIO(data[pos + 9:pos + 9 + length])))
-            channels[rec.id] = rec
+            c = Channel.read(ReadDataStream(io.BytesIO(data[pos + 9:pos + 9 + length])))
+            channels[c.id] = c
         pos += 9 + length
     if pos != size:
         raise McapError("chunk records overrun the chunk")
@@ -154,13 +148,11 @@ def _scan(f, size: int) -> _Index:
             idx.chunks.append(_Chunk(pos, set()))
         elif op == Opcode.MESSAGE_INDEX and idx.chunks:
             idx.chunks[-1].channels.add(struct.unpack("<H", f.read(2))[0])
-        elif op in (Opcode.METADATA, Opcode.ATTACHMENT):
-            stream = ReadDataStream(io.BytesIO(f.read(length)))
-            rec = Metadata.read(stream) if op == Opcode.METADATA else Attachment.read(stream)
-            if op == Opcode.METADATA:
-                idx.metadata.append(rec)
-            else:
-                idx.attachments[rec.name] = rec.data
+        elif op == Opcode.METADATA:
+            idx.metadata.append(Metadata.read(ReadDataStream(io.BytesIO(f.read(length)))))
+        elif op == Opcode.ATTACHMENT:
+            rec = Attachment.read(ReadDataStream(io.BytesIO(f.read(length))))
+            idx.attachments[rec.name] = rec.data
         elif op in (Opcode.DATA_END, Opcode.FOOTER):
             idx.note = "its summary section is damaged"
             break
@@ -336,9 +328,9 @@ class Run:
         As stored: ``t``, ``q``, ``qd``, ``qdd``, ``hand``, ``hand_vel``, ``tau``, ``u``
         exact at every sample; the muscle arrays at every ``meta["muscle_every"]``-th sample
         (100 Hz): exact in an "exact" file, in a "viewing" file ``gamma``, ``act``, ``l_ce``,
-        ``f_mtu`` as /arm26/state shows them (to ``meta["muscle_precision"]``) and ``v_ce``,
-        ``l_mtu`` NaN. ``full=True``: re-simulated from the embedded MJCF and checked against
-        every stored array (RecordingError beyond ``tolerance``): every array at every sample.
+        ``f_mtu`` to ``meta["muscle_precision"]`` and ``v_ce``, ``l_mtu`` NaN.
+        ``full=True``: re-simulated from the embedded MJCF and checked against every stored
+        array (RecordingError beyond ``tolerance``): every array at every sample.
         """
         traj = self._stored_trajectory(i)
         if not full:

@@ -23,7 +23,8 @@ _LITERALS = ("string[]", "values left out for JavaScript viewers, each '<JSON po
                          "text>': non-finite floats, integers beyond 2^53 (the reader restores "
                          "them)")
 #: /arm26/episode, one message per episode: field -> (type, description). Types: "number",
-#: "integer", "string", "boolean", "T[]" (array of T) or a dict of fields (an object).
+#: "integer", "string", "boolean", "T[]" (array of T), a dict of fields (an object) or
+#: [a dict of fields] (an array of objects).
 EPISODE_FIELDS: dict = {
     "index": ("integer", "episode number, from 0"),
     "u": ("number[]", "held muscle stimulation, MJCF tendon order (exact float64)"),
@@ -108,6 +109,8 @@ def _schema(spec, description: str = "") -> dict:
         out = {"type": "object",
                "properties": {k: _schema(*v) for k, v in spec.items()},
                "additionalProperties": True}
+    elif isinstance(spec, list):                     # [fields]: an array of objects
+        out = {"type": "array", "items": _schema(spec[0])}
     elif spec.endswith("[]"):
         out = {"type": "array", "items": {"type": spec[:-2]}}
     else:
@@ -154,31 +157,26 @@ def foxglove_schema(name: str) -> dict:
 
 
 #: The JSON header of a trajectory message (codec.py); Python reads it, not Foxglove.
-TRAJECTORY_HEADER_SCHEMA = {
-    "$schema": _DRAFT, "title": "arm26.TrajectoryHeader", "type": "object",
-    "description": "magic 'ARM26TRJ', uint32 LE header length, this JSON, then the columns "
-                   "(docs/recording.md)",
-    "properties": {
-        "version": {"type": "integer", "enum": [4, 5]}, "index": {"type": "integer"},
-        "n": {"type": "integer"}, "time": {"type": "string", "enum": ["implicit", "column"]},
-        "muscle_every": {"type": "integer"}, "muscle_rows": {"type": "integer"},
-        "muscles": {"type": "string", "enum": ["exact", "viewing"]},
-        "muscle_precision": {"type": "object"}, "fields": {"type": "object"},
-        "tuple_fields": {"type": "array", "items": {"type": "string"}},
-        "predict": {"type": ["object", "null"]}, "crc32": {"type": "integer"},
-        "columns": {"type": "array", "items": {"type": "object", "properties": {
-            "name": {"type": "string"}, "dtype": {"type": "string"},
-            "shape": {"type": "array", "items": {"type": "integer"}},
-            "codec": {"type": "string", "enum": ["pcodec", "raw"]},
-            "predictor": {"type": "string", "enum": ["hand", "hand_vel", "tau", "integral"]},
-            "of": {"type": "string"}, "decimals": {"type": "integer"},
-            "sizes": {"type": "array", "items": {"type": "integer"}}},
-            "required": ["name", "dtype", "shape", "codec", "sizes"],
-            "additionalProperties": False}}},
-    "required": ["version", "index", "n", "time", "muscle_every", "muscle_rows", "muscles",
-                 "muscle_precision", "columns", "fields", "tuple_fields", "crc32"],
-    "additionalProperties": False,
+TRAJECTORY_FIELDS: dict = {
+    "version": ("integer", "4 or 5"), "index": ("integer", "episode"), "n": ("integer", "samples"),
+    "time": ("string", "'implicit' (t = i sample_dt, not stored) or 'column'"),
+    "muscle_every": ("integer", "row step of the muscle arrays"), "muscle_rows": ("integer", ""),
+    "muscles": ("string", "muscle_series: 'viewing' or 'exact'"),
+    "muscle_precision": ("object", "per muscle array its largest rounding error (null: not "
+                                   "stored)"),
+    "columns": ([{"name": ("string", ""), "dtype": ("string", ""), "shape": ("integer[]", ""),
+                  "codec": ("string", "'pcodec' or 'raw'"), "sizes": ("integer[]", "of its blobs"),
+                  "predictor": ("string", "hand, hand_vel, tau (from q, qd, qdd) or integral"),
+                  "of": ("string", "the derivative an integral prediction integrates"),
+                  "decimals": ("integer", "stored as round(x 10^decimals)")}],
+                "the stored arrays, in the order of their bytes"),
+    "fields": ("object", "the other fields of the Trajectory"), "tuple_fields": ("string[]", ""),
+    "predict": ("object", "predict.constants of the model (absent: no predictions)"),
+    "crc32": ("integer", "CRC-32 of the decoded arrays' bytes"),
 }
+TRAJECTORY_HEADER_SCHEMA = _top(
+    "arm26.TrajectoryHeader", TRAJECTORY_FIELDS, [k for k in TRAJECTORY_FIELDS if k != "predict"],
+    "magic 'ARM26TRJ', uint32 LE header length, this JSON, then the columns' bytes")
 
 
 def schema_bytes(schema: dict) -> bytes:

@@ -5,7 +5,9 @@ file): the trajectory (``/arm26/trajectory``), the viewing channels (``/arm26/sc
 ``/arm26/state``, ``/tf``) and last the summary (``/arm26/episode``). An episode counts as
 recorded once its summary chunk is in the file, so a kill of the process at any moment loses
 at most the episode being written. The file is ``fdatasync``-ed in a background thread at most
-every ``sync_interval`` seconds (power-loss safety).
+every ``sync_interval`` seconds (power-loss safety). :meth:`RunWriter.resume` continues a
+file: its complete episodes are copied, message by message and in the same chunks, into a
+fresh file that then replaces it.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import json
 import math
 import os
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -45,6 +48,7 @@ from .common import (
     TRAJECTORY_ENCODING,
     VIEW_RATE,
     _dumps,
+    _plain,
     environment,
     message_json,
     message_value,
@@ -90,11 +94,7 @@ class _Writer(mcap.writer.Writer):
         if not len(payloads):
             return
         times = np.asarray(times, dtype=np.int64)
-        if not isinstance(payloads, np.ndarray):
-            if len({len(p) for p in payloads}) > 1:          # not from this package's writer
-                for t, data in zip(times.tolist(), payloads, strict=True):
-                    self.add_message(channel_id, t, data, t, sequence)
-                return
+        if not isinstance(payloads, np.ndarray):              # of one length (JsonRows)
             payloads = np.frombuffer(b"".join(payloads), np.uint8).reshape(len(times), -1)
         n, size = payloads.shape
         head = np.zeros(n, dtype=_RECORD)
@@ -185,7 +185,7 @@ class RunWriter:
         self._closed = False
         self._viewer = Viewer(model)
         self._consts = predict.constants(model)
-        self._live = live.sink()
+        self._live = live.SINK
 
     def _open(self, env: dict[str, str], resumes: list[dict]) -> None:
         """Start ``<path>.tmp``: header, metadata, model, schemas, channels, /arm26/run."""
@@ -366,11 +366,62 @@ class RunWriter:
             self.close(status=f"aborted: {exc_type.__name__}: {exc}")
 
     @classmethod
-    def resume(cls, path: str | Path, **kwargs) -> RunWriter:
-        """Reopen a run file to append episodes (:func:`arm26.recording.resume.resume`)."""
-        from .resume import resume
+    def resume(cls, path: str | Path, *, config: Mapping[str, Any] | None = None,
+               model: ArmModel | None = None, fsync: bool = True,
+               sync_interval: float = SYNC_INTERVAL, muscle_series: str | None = None,
+               config_update: Mapping[str, Any] | None = None) -> RunWriter:
+        """Reopen a run file (interrupted or finished) to append episodes, from
+        ``writer.n_episodes`` on; an unfinished last episode is dropped (with a warning).
 
-        return resume(cls, path, **kwargs)
+        ``config``, ``model``, ``muscle_series``: if given, must equal the recorded ones
+        (ValueError otherwise). ``config_update``: keys of the configuration this resume
+        changes (an experiment's larger budget); the ``arm26.resume`` record notes the resume
+        and keeps the old values. ``writer.episodes`` holds the kept summaries, with the exact
+        float64 ``u`` and ``J_total`` the optimiser was told.
+        """
+        from .reader import read_run
+
+        path = Path(path)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            run = read_run(path)
+        dropped = [str(c.message) for c in caught if issubclass(c.category, RuntimeWarning)]
+        if config is not None and _plain(dict(config)) != _plain(run.config):
+            diff = sorted(k for k in set(config) | set(run.config)
+                          if _plain(config.get(k)) != _plain(run.config.get(k)))
+            raise ValueError(f"{path}: config differs from the recorded one in {diff}")
+        recorded = run.model()
+        if model is not None and model.sha256 != recorded.sha256:
+            raise ValueError(f"{path}: model differs from the recorded one (SHA-256 "
+                             f"{model.sha256[:12]} vs {recorded.sha256[:12]})")
+        if muscle_series not in (None, run.muscle_series):
+            raise ValueError(f"{path}: muscle_series {muscle_series!r} differs from the "
+                             f"recorded {run.muscle_series!r}")
+        update = json.loads(_dumps(dict(config_update or {})))
+        changed = {k: run.config.get(k) for k, v in update.items() if run.config.get(k) != v}
+        writer = cls.__new__(cls)
+        writer._setup(path, {**run.config, **update}, recorded, fsync, run.muscle_series,
+                      sync_interval)
+        now = environment()
+        record = {**({"config_was": _dumps(changed)} if changed else {}),
+                  "resumed_utc": now["created_utc"], "kept_episodes": str(len(run)),
+                  "was_complete": "true" if run.complete else "false",
+                  "dropped": "; ".join(dropped), "environment": _dumps(now)}
+        if dropped:
+            warnings.warn(f"{path}: resuming an interrupted run after its {len(run)} complete "
+                          f"episode(s)", RuntimeWarning, stacklevel=2)
+        writer._open(run.environment, [*run.resumes, record])
+        for i, summary in enumerate(run.episodes):
+            chunks: list[dict[str, tuple[list, list]]] = [{}, {}, {}]
+            for topic, t, data in run.messages(i):
+                k = 0 if topic == TOPIC_TRAJECTORY else 2 if topic == TOPIC_EPISODE else 1
+                times, payloads = chunks[k].setdefault(topic, ([], []))
+                times.append(t)
+                payloads.append(data)
+            writer._write_chunks([[(topic, *tp) for topic, tp in c.items()] for c in chunks], i)
+            writer._after_episode(summary)
+        writer._commit()
+        return writer
 
 
 def channels(model: ArmModel) -> dict[str, tuple[str, str, dict, str]]:

@@ -964,12 +964,12 @@ def test_compare_trajectories(model):
 
 
 #: Measured on these free-duration episodes (random u, seed 5: 8 episodes of 3.7 s on average),
-#: format arm26.run/4: 84.2 kB per episode with muscle_series "viewing" (the default), 128.7 kB
-#: with "exact" (format 3: 73 and 111 kB). The default run's episodes (4.4 s, mostly creeping
-#: at the time cap) compress better: 51.8 MB for its 610 (docs/recording.md).
-BYTES_PER_EPISODE = {"viewing": 88_000, "exact": 134_000}
-#: ... per second of movement: 22.7 kB ("viewing").
-BYTES_PER_SECOND = 24_000
+#: format arm26.run/5: 60.1 kB per episode with muscle_series "viewing" (the default), 117.8 kB
+#: with "exact" (format 4: 84.2 and 128.7 kB). The default run of 610 episodes, 542 of them at
+#: the 5 s time cap: 57.3 MB (docs/recording.md).
+BYTES_PER_EPISODE = {"viewing": 63_000, "exact": 124_000}
+#: ... per second of movement: 16.2 kB ("viewing").
+BYTES_PER_SECOND = 17_000
 
 
 def test_bytes_per_episode(tmp_path, model):

@@ -68,9 +68,13 @@ _RECORD = [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u
 
 class _Zstd:
     """Stands in for the ``zstandard`` module in ``mcap.writer`` while :class:`_Writer`
-    finishes a chunk (mcap 1.6 calls ``zstandard.compress(data)`` there)."""
+    finishes a chunk (mcap 1.6 calls ``zstandard.compress(data)`` there). A compressor per
+    call (8 us): they are not thread-safe; another thread's writer at the same moment gets
+    either level, both plain zstd."""
 
-    compress = staticmethod(zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress)
+    @staticmethod
+    def compress(data: bytes) -> bytes:
+        return zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(data)
 
 
 class _Writer(mcap.writer.Writer):

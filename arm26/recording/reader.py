@@ -1,13 +1,12 @@
 """read_run and Run: a run file read back, on ``mcap.reader``.
 
-A closed file is indexed from its MCAP summary section (``SeekingReader.get_summary``, after
-checking the summary's CRC). A file without an intact summary (a run killed, a disk full, a
-damaged summary) is indexed by :func:`_scan`, the one piece of MCAP reading done here: it walks
-the top-level records up to the first incomplete one, reading record headers only. Either way
-only the episode summaries are decoded up front; a trajectory is read when asked for. Every
-chunk is checked against its CRC when it is read, and every trajectory against the CRC-32 of
-its arrays, so damage raises :class:`RecordingError` naming the episode instead of returning
-wrong numbers.
+A closed file is indexed from its summary section (``SeekingReader.get_summary``, once the
+footer's CRC of it checks): the chunk offsets stay right when a chunk is damaged. Other
+files (a run killed, a disk full, a damaged summary section) are indexed by :func:`_scan`,
+what mcap's readers cannot do: a walk over the record headers up to the first incomplete
+record. Only the episode summaries are decoded up front, trajectories when asked for. Every
+chunk is checked against its CRC when read, every trajectory against the CRC-32 of its
+arrays: damage raises :class:`RecordingError` naming the episode, never wrong numbers.
 """
 
 from __future__ import annotations
@@ -28,15 +27,15 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Chunk, Message, Metadata
-from mcap.stream_reader import breakup_chunk, get_chunk_data_stream
+from mcap.records import Attachment, Channel, Chunk, Metadata
+from mcap.stream_reader import get_chunk_data_stream
 
 from ..model import ArmModel, load_model_from_string
 from ..trajectory import Trajectory
-from .codec import decode_trajectory
+from .codec import decode_trajectory, trajectory_header
 from .common import (
-    FORMAT,
     MODEL_ATTACHMENT,
+    READABLE,
     TOPIC_EPISODE,
     TOPIC_RUN,
     TOPIC_STATE,
@@ -76,15 +75,13 @@ class _Index:
     note: str = ""                       # why the file is not complete
 
 
-def _read_chunk(f, chunk: _Chunk) -> list:
-    """The records of a chunk (mcap's parser), its CRC checked."""
-    return breakup_chunk(_chunk_record(f, chunk), validate_crc=True)
-
-
-def _chunk_record(f, chunk: _Chunk) -> Chunk:
-    """The chunk record at ``chunk.offset``, its lengths checked against each other (mcap's
-    parser accepts a records length beyond the record, and zstd ignores what follows a
-    frame)."""
+def _chunk_messages(f, chunk: _Chunk, channels: dict | None = None
+                    ) -> list[tuple[int, int, bytes]]:
+    """(channel id, log time, data) of a chunk's messages (its Channel records into
+    ``channels``): the chunk record's lengths checked against each other (mcap's parser
+    accepts a records length beyond the record, and zstd ignores what follows a frame), mcap's
+    decompression and CRC check, then a plain walk of the records (mcap's ``breakup_chunk``
+    builds a Message object field by field, ~10 ms per viewing chunk)."""
     f.seek(chunk.offset)
     op, length = struct.unpack("<BQ", f.read(9))
     body = f.read(length) if op == Opcode.CHUNK and length < 1 << 40 else b""
@@ -92,14 +89,7 @@ def _chunk_record(f, chunk: _Chunk) -> Chunk:
     at = 32 + len(rec.compression.encode()) if rec else 0
     if rec is None or struct.unpack_from("<Q", body, at)[0] != length - at - 8:
         raise McapError(f"damaged chunk record at byte {chunk.offset}")
-    return rec
-
-
-def _chunk_messages(f, chunk: _Chunk) -> list[tuple[int, int, bytes]]:
-    """(channel id, log time, data) of a chunk's messages, its CRC checked: mcap's
-    decompression, then a plain walk of the records (``breakup_chunk`` builds a Message
-    object field by field: ~15 ms for the ~700 of a viewing chunk)."""
-    stream, size = get_chunk_data_stream(_chunk_record(f, chunk), validate_crc=True)
+    stream, size = get_chunk_data_stream(rec, validate_crc=True)
     data = stream.read(size)
     out, pos = [], 0
     while pos < size:
@@ -107,6 +97,9 @@ def _chunk_messages(f, chunk: _Chunk) -> list[tuple[int, int, bytes]]:
         if op == Opcode.MESSAGE:
             channel, _, log_time = struct.unpack_from("<HIQ", data, pos + 9)
             out.append((channel, log_time, data[pos + 31:pos + 9 + length]))
+        elif op == Opcode.CHANNEL and channels is not None:
+            c = Channel.read(ReadDataStream(io.BytesIO(data[pos + 9:pos + 9 + length])))
+            channels[c.id] = c
         pos += 9 + length
     if pos != size:
         raise McapError("chunk records overrun the chunk")
@@ -155,13 +148,11 @@ def _scan(f, size: int) -> _Index:
             idx.chunks.append(_Chunk(pos, set()))
         elif op == Opcode.MESSAGE_INDEX and idx.chunks:
             idx.chunks[-1].channels.add(struct.unpack("<H", f.read(2))[0])
-        elif op in (Opcode.METADATA, Opcode.ATTACHMENT):
-            stream = ReadDataStream(io.BytesIO(f.read(length)))
-            rec = Metadata.read(stream) if op == Opcode.METADATA else Attachment.read(stream)
-            if op == Opcode.METADATA:
-                idx.metadata.append(rec)
-            else:
-                idx.attachments[rec.name] = rec.data
+        elif op == Opcode.METADATA:
+            idx.metadata.append(Metadata.read(ReadDataStream(io.BytesIO(f.read(length)))))
+        elif op == Opcode.ATTACHMENT:
+            rec = Attachment.read(ReadDataStream(io.BytesIO(f.read(length))))
+            idx.attachments[rec.name] = rec.data
         elif op in (Opcode.DATA_END, Opcode.FOOTER):
             idx.note = "its summary section is damaged"
             break
@@ -171,11 +162,7 @@ def _scan(f, size: int) -> _Index:
         f.seek(pos)
     for chunk in idx.chunks:                    # channels are in the first chunk(s)
         if not idx.channels or not chunk.channels:
-            for rec in _read_chunk(f, chunk):
-                if isinstance(rec, Channel):
-                    idx.channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    chunk.channels.add(rec.channel_id)
+            chunk.channels.update(c for c, _, _ in _chunk_messages(f, chunk, idx.channels))
     return idx
 
 
@@ -221,12 +208,12 @@ class Run:
                                  "found: not an arm26 run file, or cut short inside its "
                                  "header")
         self.format = meta["arm26.config"].get("format", "")
-        if self.format != FORMAT:
+        if self.format not in READABLE:
             raise RecordingError(
                 f"{path}: file format {self.format or 'unknown'!r}; this version of arm26 "
-                f"reads {FORMAT} only. Re-run the experiment to record it again, or read the "
-                "file with the arm26 release that wrote it (format arm26.run/3: the recorder "
-                "kept in tools/recording_v3_baseline.py)")
+                f"reads {' and '.join(READABLE)} only. Re-run the experiment to record it "
+                "again, or read the file with the arm26 release that wrote it (format "
+                "arm26.run/3: the recorder kept in tools/recording_v3_baseline.py)")
         try:
             self.config: dict = _unplain(json.loads(meta["arm26.config"]["config"]))
         except (KeyError, ValueError) as exc:
@@ -341,9 +328,9 @@ class Run:
         As stored: ``t``, ``q``, ``qd``, ``qdd``, ``hand``, ``hand_vel``, ``tau``, ``u``
         exact at every sample; the muscle arrays at every ``meta["muscle_every"]``-th sample
         (100 Hz): exact in an "exact" file, in a "viewing" file ``gamma``, ``act``, ``l_ce``,
-        ``f_mtu`` as /arm26/state shows them (to ``meta["muscle_precision"]``) and ``v_ce``,
-        ``l_mtu`` NaN. ``full=True``: re-simulated from the embedded MJCF and checked against
-        every stored array (RecordingError beyond ``tolerance``): every array at every sample.
+        ``f_mtu`` to ``meta["muscle_precision"]`` and ``v_ce``, ``l_mtu`` NaN.
+        ``full=True``: re-simulated from the embedded MJCF and checked against every stored
+        array (RecordingError beyond ``tolerance``): every array at every sample.
         """
         traj = self._stored_trajectory(i)
         if not full:
@@ -357,7 +344,7 @@ class Run:
                                  "simulator, settings or a damaged recording")
         return fresh
 
-    def _stored_trajectory(self, i: int, fill: bool = True) -> Trajectory:
+    def _stored_trajectory(self, i: int) -> Trajectory:
         n = len(self)
         if not -n <= i < n:
             raise IndexError(f"{self.path}: episode {i} out of range (0..{n - 1})")
@@ -368,7 +355,8 @@ class Run:
             if len(data) != 1:
                 raise ValueError(f"{len(data)} trajectory messages")
             traj = decode_trajectory(data[0])
-            if fill and traj.meta.get("muscle_series") == "viewing":
+            header = trajectory_header(data[0])[0]
+            if header["version"] == 4 and header["muscles"] == "viewing":
                 t0 = self._refs[i].log_time
                 _fill_muscles(traj, [(t - t0, d) for topic, t, d in msgs if topic == TOPIC_STATE])
         except _ERRORS as exc:
@@ -378,8 +366,8 @@ class Run:
 
 
 def _fill_muscles(traj: Trajectory, state: list[tuple[int, bytes]]) -> None:
-    """The muscle arrays of a "viewing" trajectory from its /arm26/state messages (time since
-    the episode's start [ns], JSON)."""
+    """The muscle arrays of a format-4 "viewing" trajectory from its 100 Hz /arm26/state
+    messages (time since the episode's start [ns], JSON)."""
     k = int(traj.meta["muscle_every"])
     rows = traj.act.shape[0]
     pos = np.array([t for t, _ in state], dtype=np.float64) / (float(traj.sample_dt) * 1e9 * k)

@@ -85,6 +85,15 @@ DEFAULT_POOL = 64
 PENALTY_MARGIN = 0.1
 #: Penalty told for a failed episode before any valid one exists [same units as J_total].
 PENALTY_NO_FINITE = 1.0
+#: GP-UCB weight of arm26's runs. The paper's is 0.01 (PAPER_BETA); with it the UCB collapses
+#: onto its incumbent and re-runs it for most of the budget (docs/optim.md, "Is the optimum
+#: found?"), so arm26 defaults to 1, measured better on the nine costs.
+DEFAULT_BETA = 1.0
+PAPER_BETA = 0.01
+#: Smallest distance (Euclidean, in u) of a BO proposal from every episode already run: a
+#: deterministic episode teaches nothing when run again, and 1 % of stimulation is below what
+#: any cost resolves (0 is the paper's algorithm).
+DEFAULT_MIN_DISTANCE = 0.01
 #: Default number of points per random-search ask (one simulate_batch call each).
 RANDOM_CHUNK = 10
 #: Number of best episodes whose trajectories the result keeps (five best hand paths).
@@ -291,6 +300,19 @@ def _check_int(name: str, value: Any, minimum: int) -> int:
     return int(value)
 
 
+def _check_bool(name: str, value: Any) -> bool:
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
+def _check_distance(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating) or not (
+            math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
 def _check_sim(sim: Mapping[str, Any] | None) -> dict:
     sim = dict(sim or {})
     unknown = sorted(set(sim) - set(_SIM_KEYS))
@@ -333,10 +355,15 @@ def _constraint_config(constraint: str, tol: float, pool: int, transform: str = 
 def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: int,
                  n_init: int, beta: float, restarts: int, seed: int, duration: float | None,
                  batch_size: int, chunk: int, sim: dict, cost_options: dict,
-                 constraint: dict) -> dict:
+                 constraint: dict, ard: bool = False, min_distance: float = 0.0) -> dict:
     settings: dict[str, Any] = {"seed": seed}
     if optimizer == "bo":
         settings.update(beta=beta, n_init=n_init, restarts=restarts, batch_size=batch_size)
+        # recorded only when on, so the paper's runs keep their exact configuration
+        if ard:
+            settings["ard"] = True
+        if min_distance > 0.0:
+            settings["min_distance"] = min_distance
     else:
         settings.update(chunk=chunk)
     return {
@@ -371,11 +398,13 @@ def _make_optimizer(config: dict, n_muscles: int, tc=None):
     cons = None
     if tc is not None:
         tol = config["constraint"]["tol"]
-        cons = optim.Constraints(tc.fun, tc.sample,
+        cons = optim.Constraints(tc.fun, tc.sample, exact=tc.exact,
                                  name=f"rest posture within {1e3 * tol:g} mm of the target")
     if config["optimizer"] == "bo":
         return optim.BayesianOptimizer(bounds, seed=s["seed"], beta=s["beta"],
                                        n_init=s["n_init"], restarts=s["restarts"],
+                                       ard=s.get("ard", False),
+                                       min_distance=s.get("min_distance", 0.0),
                                        constraints=cons)
     return optim.RandomSearch(bounds, seed=s["seed"], constraints=cons)
 
@@ -615,7 +644,7 @@ def _episode(key: str, traj: Trajectory, task: Task, config: dict, st: _State, x
     t0 = time.perf_counter()
     fields = _evaluate(key, traj, task, config, st, rest)
     if st.tc is not None:
-        st.tc.add_anchors(x, rest)
+        st.tc.add_told(x, rest)
     t1 = time.perf_counter()
     st.opt.tell(x, fields.pop("_told", fields.get("y")))
     clock.cost += t1 - t0
@@ -675,8 +704,8 @@ def _restore(config: dict, episodes: list[dict], model: ArmModel, task: Task) ->
         if not e.get("penalised", False):
             penalty.add(float(e["J_total"]))
         st.best_J = min(st.best_J, float(e["J_total"]))
-    if tc is not None:  # the anchors an uninterrupted run would hold: the told stimulations
-        tc.add_anchors(np.array([e["u"] for e in episodes], dtype=float))
+    if tc is not None:  # the anchors and pool an uninterrupted run would hold
+        tc.add_told(np.array([e["u"] for e in episodes], dtype=float))
     lead_i = max(i for i, e in enumerate(episodes) if "state" in e.get("opt", {}))
     lead = episodes[lead_i]["opt"]
     state = dict(lead["state"])
@@ -789,7 +818,7 @@ def run_experiment(
     optimizer: str = "bo",
     iters: int = 600,
     n_init: int = 10,
-    beta: float = 0.01,
+    beta: float = DEFAULT_BETA,
     restarts: int = 30,
     seed: int = 0,
     duration: float | None = None,
@@ -807,6 +836,8 @@ def run_experiment(
     tol: float = DEFAULT_TOL,
     pool: int = DEFAULT_POOL,
     transform: str = "log",
+    ard: bool = False,
+    min_distance: float = DEFAULT_MIN_DISTANCE,
 ) -> RunResult:
     """Run one optimisation (module docstring) and record it; returns a :class:`RunResult`.
 
@@ -817,7 +848,11 @@ def run_experiment(
         cost: a key of :data:`arm26.costs.COSTS` or ``"module:function"``.
         optimizer: ``"bo"`` (GP-UCB) or ``"random"`` (uniform random testing).
         iters, n_init: the budget is ``n_init + iters`` episodes (paper: 10 + 600).
-        beta, restarts: UCB weight and acquisition restarts (BO only; paper: 0.01, 30).
+        beta, restarts: UCB weight and acquisition restarts (BO only; default 1 and 30; the
+            paper's beta is 0.01, :data:`PAPER_BETA`).
+        ard: BO only: one GP length scale per muscle instead of the paper's single one.
+        min_distance: BO only: no proposal closer than this (Euclidean, in u) to an episode
+            already run (default 0.01; 0: the paper's algorithm, which repeats its incumbent).
         seed: seeds the optimiser (the simulations are deterministic).
         duration: None (free: each movement runs until rest) or a fixed duration [s].
         out_dir: folder of the run file, named by :func:`default_stem` (unless ``path``).
@@ -859,7 +894,9 @@ def run_experiment(
     task = PointToManifold.for_model(model) if task is None else task
     config = _make_config(model, task, key, optimizer, iters, n_init, beta, restarts, seed,
                           duration, batch_size, chunk, _check_sim(sim), dict(cost_options or {}),
-                          _constraint_config(constraint, tol, pool, transform))
+                          _constraint_config(constraint, tol, pool, transform),
+                          ard=_check_bool("ard", ard),
+                          min_distance=_check_distance("min_distance", min_distance))
     json.loads(_dumps(config))  # JSON-able, else TypeError now rather than mid-run
     if resume is not None:
         return _execute(model, task, config, Path(resume), progress, fsync, resume=True)

@@ -41,6 +41,8 @@ DEFAULT_TOL = 0.005
 PROJECTION_TOL = 1e-6
 #: Latest evaluations of an ask kept as warm starts of the next ones.
 RECENT = 16
+#: Answers of TaskConstraint.exact kept (pool points and recent candidates).
+EXACT_MEMO = 4096
 #: The optimiser's constraints hold this far inside the tolerance band [m].
 MARGIN = 1e-6
 
@@ -404,6 +406,8 @@ class TaskConstraint:
     * ``sample(rng, n)``: with ``fresh=False`` (BO: the initial design and the restarts of
       the acquisition) n distinct rows of a pool of feasible points, drawn once from the seed;
       with ``fresh=True`` (random testing) n new projected samples.
+    * ``exact(X)``: feasibility by the map from the start posture, which every proposal must
+      pass (``fun`` can disagree where u is multistable).
     * ``verify(u)``: the continuation map's verdict (the basin the movement ends in) and rest
       posture, for the point actually simulated.
 
@@ -421,6 +425,8 @@ class TaskConstraint:
         self.pool_size = int(pool_size)
         self.fresh = bool(fresh)
         self._pool: np.ndarray | None = None
+        self._n_replaced = 0
+        self._exact: dict[bytes, bool] = {}
         self._anchor_u = np.zeros((0, fs.n))
         self._anchor_q = np.zeros((0, 2))
         self._anchor_dq = np.zeros((0, 2, fs.n))
@@ -437,7 +443,8 @@ class TaskConstraint:
                 if not len(S):
                     raise ValueError(_unreachable_message(self.fs, reach=True))
                 _POOLS[key] = (S, rest_postures(self.fs.model, S))
-            self._pool, rest = _POOLS[key]
+            pool, rest = _POOLS[key]
+            self._pool = pool.copy()  # told rows get replaced (add_told): this run's own copy
             self.add_anchors(self._pool, rest)
         return self._pool
 
@@ -452,6 +459,31 @@ class TaskConstraint:
         self._anchor_q = np.vstack([self._anchor_q, np.atleast_2d(R.q)])
         dq = np.asarray(R.dq_du).reshape(-1, 2, self.fs.n)
         self._anchor_dq = np.concatenate([self._anchor_dq, np.nan_to_num(dq)])
+
+    def add_told(self, U, rest: RestPostures | None = None) -> None:
+        """Stimulations the optimiser was told, in order: anchors of ``fun``, and a pool row
+        among them is replaced by a fresh projected sample. So the sampler never offers a
+        point already run: with ``min_distance`` every start and fallback draw of the
+        acquisition stays admissible (with a fixed pool, once its rows had been run, BO
+        re-proposed them: 97-410 repeats per run of the task-mode study, docs/optim.md).
+        Deterministic in the sequence of told points, so a resumed run replaces the same rows."""
+        U = np.atleast_2d(np.asarray(U, dtype=float))
+        self.add_anchors(U, rest)
+        if self.fresh:
+            return
+        for u in U:
+            for i in np.flatnonzero(np.all(self._pool == u, axis=1)):
+                self._replace(int(i))
+
+    def _replace(self, i: int) -> None:
+        for _ in range(8):  # a projection can fail (no stable posture near): try another draw
+            self._n_replaced += 1
+            rng = np.random.default_rng([self.seed, 0x7EA5, self._n_replaced])
+            S = self.fs.sample(rng, 1)
+            if len(S):
+                self._pool[i] = S[0]
+                self.add_anchors(S)
+                return
 
     def begin_ask(self) -> None:
         """Forget the solutions of the previous ask's evaluations (call before every ask):
@@ -502,6 +534,25 @@ class TaskConstraint:
         pool = self.pool
         idx = rng.choice(len(pool), size=min(int(n), len(pool)), replace=False)
         return pool[np.sort(idx)]
+
+    def exact(self, X) -> np.ndarray:
+        """Feasibility of the rows of X by the map from the start posture (the equilibrium the
+        movement ends in), the authoritative check of a proposal (``optim.Constraints``'
+        ``exact``): ``fun``'s local solves are fast but, where u is multistable, can land on
+        another equilibrium; proposed unchecked, 6-16 % of the episodes of a beta = 1 run ended
+        up to 0.25 m from the bar (docs/optim.md). Answers are kept (a pure function of u)."""
+        X = np.clip(np.atleast_2d(np.asarray(X, dtype=float)), 0.0, 1.0)
+        keys = [x.tobytes() for x in X]
+        todo = [i for i, k in enumerate(keys) if k not in self._exact]
+        if todo:
+            g, _ = self.fs._constraint_from(rest_postures(self.fs.model, X[todo]))
+            for j, i in enumerate(todo):
+                self._exact[keys[i]] = bool(np.all(g[j] <= 0.0))
+        out = np.array([self._exact[k] for k in keys])
+        if len(self._exact) > EXACT_MEMO:  # bounded: the oldest answers go first
+            for k in list(self._exact)[: len(self._exact) - EXACT_MEMO]:
+                del self._exact[k]
+        return out
 
     def verify(self, u):
         """(feasible, rest posture) of u by the continuation map."""

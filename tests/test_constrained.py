@@ -206,3 +206,40 @@ def test_resume_refuses_a_file_without_a_constraint_mode(default_model, tmp_path
         w.write_episode(0, traj, {"u": [float(x) for x in traj.u], "J_total": 1.0})
     with pytest.raises(ValueError, match="does not say which constraint mode made it"):
         resume_experiment(path)
+
+
+def test_bench_bo_times_the_arms_constrained_ask(task_run, capsys):
+    """`bench bo --arm RUN`: the recorded optimiser rebuilt after n episodes (as a resume does)
+    and asked again, timed against the unconstrained ask; too few episodes are refused."""
+    from arm26.bench import main as bench
+    from arm26.bench_bo import _time_arm
+
+    assert bench(["bo", "--arm", str(task_run.path), "--n", "5", "--iters", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "constrained   CPU" in out and "unconstrained CPU" in out
+    cpu, wall, base = _time_arm(str(task_run.path), 5, 2)
+    assert len(cpu) == len(wall) == len(base) == 2 and min(cpu + wall + base) > 0
+    eps = _episodes(task_run.path)
+    with pytest.raises(ValueError, match="fewer than"):
+        _time_arm(str(task_run.path), len(eps) + 1, 1)
+
+
+def test_told_pool_rows_are_replaced_deterministically(default_model):
+    """TaskConstraint.add_told: a pool row the optimiser was told is replaced by a fresh
+    feasible sample, so the sampler never offers a point already run; the same told sequence
+    gives the same pool (a resumed run's)."""
+    from arm26.feasible import TaskConstraint, feasible_set
+
+    fs = feasible_set(default_model, PointToManifold.for_model(default_model), 0.005)
+    a, b = TaskConstraint(fs, seed=3, pool_size=6), TaskConstraint(fs, seed=3, pool_size=6)
+    first = a.pool.copy()
+    a.add_told(first[[1, 4]])
+    for row in first[[1, 4]]:
+        assert not np.all(a.pool == row, axis=1).any()
+    np.testing.assert_array_equal(a.pool[[0, 2, 3, 5]], first[[0, 2, 3, 5]])
+    assert fs.feasible(a.pool).all() and a.exact(a.pool).all()
+    b.add_told(first[1]), b.add_told(first[4])   # one at a time, as a run tells them
+    np.testing.assert_array_equal(a.pool, b.pool)
+    rng = np.random.default_rng(0)
+    drawn = a.sample(rng, 6)
+    assert not any(np.all(drawn == r, axis=1).any() for r in first[[1, 4]])

@@ -44,12 +44,12 @@ def band6(name: str = "band") -> Constraints:
     return band(h_curved, UNIT6, TOL, name=name)
 
 
-def _run(opt, n: int) -> np.ndarray:
+def _run(opt, n: int, f=hartmann6) -> np.ndarray:
     asked = []
     for _ in range(n):
         x = opt.ask()
         asked.append(x)
-        opt.tell(x, hartmann6(x))
+        opt.tell(x, f(x))
     return np.array(asked)
 
 
@@ -519,3 +519,64 @@ def test_an_unusable_slsqp_kernel_is_detected_and_reported(monkeypatch):
     monkeypatch.setattr(acquisition, "_KERNEL", [])
     monkeypatch.undo()
     assert acquisition._slsqp_kernel() is not None
+
+
+# ---------------------------------------------------------------- min_distance (no repeats)
+def _quadratic(x):
+    return float(np.sum((np.asarray(x) - 0.3) ** 2))
+
+
+def _closest_earlier(X: np.ndarray) -> np.ndarray:
+    return np.array([np.linalg.norm(X[:i] - X[i], axis=1).min() for i in range(1, len(X))])
+
+
+@pytest.mark.parametrize("constrained", [False, True])
+def test_min_distance_keeps_asks_away_from_the_data(constrained):
+    """With beta = 0.01 a noiseless objective makes the UCB re-ask near its incumbent (the
+    premise, asserted); min_distance forbids that, in the box and under constraints, and
+    survives a state round trip."""
+    kw = {"constraints": band6()} if constrained else {}
+    run = _run
+    f = hartmann6 if constrained else _quadratic
+    plain = run(BayesianOptimizer(UNIT6, seed=1, **kw), 40, f)
+    # without the option: exact repeats of the incumbent in the box, near-repeats on the band
+    assert (_closest_earlier(plain) < (0.02 if constrained else 1e-9)).sum() >= 3
+    bo = BayesianOptimizer(UNIT6, seed=1, min_distance=0.02, **kw)
+    first = run(bo, 25, f)
+    resumed = BayesianOptimizer.from_state(json.loads(json.dumps(bo.state())), **kw)
+    rest_a, rest_b = run(bo, 15, f), run(resumed, 15, f)
+    np.testing.assert_array_equal(rest_a, rest_b)
+    asked = np.vstack([first, rest_a])
+    assert _closest_earlier(asked)[9:].min() >= 0.02 * (1 - 1e-12)  # the BO phase
+    if constrained:
+        assert band6().feasible(asked).all()
+    np.testing.assert_array_equal(asked[:10], plain[:10])            # same initial design
+
+
+def test_min_distance_is_validated():
+    for bad in (-1.0, float("nan"), True, "0.1"):
+        with pytest.raises(ValueError, match="min_distance"):
+            BayesianOptimizer(UNIT6, min_distance=bad)
+
+
+def test_exact_check_vetoes_what_the_fast_constraint_allows():
+    """Constraints(exact=...): a fast ``fun`` that allows a region the exact check forbids (as
+    the arm's local rest-posture solves can): no BO proposal lies there, design included."""
+    c = band6()
+    free = _run(BayesianOptimizer(UNIT6, seed=4, constraints=c), 30)
+    cut = float(np.median(free[10:, 0]))  # half of where BO goes without the check
+
+    def exact(X):
+        return np.asarray(X)[:, 0] <= cut
+
+    def sample(rng, n):
+        S = c.sample(rng, 4 * n)
+        return S[exact(S)][:n]
+
+    assert not exact(free[10:]).all()    # the premise: without the check BO goes there
+    vetoed = Constraints(c.fun, sample, name="band, x0 <= cut", exact=exact)
+    asked = _run(BayesianOptimizer(UNIT6, seed=4, constraints=vetoed), 30)
+    assert c.feasible(asked).all() and exact(asked).all()
+    assert len({tuple(x) for x in asked}) == 30
+    with pytest.raises(ValueError, match="exact"):
+        Constraints(c.fun, sample, exact=3)

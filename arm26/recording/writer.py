@@ -5,7 +5,9 @@ file): the trajectory (``/arm26/trajectory``), the viewing channels (``/arm26/sc
 ``/arm26/state``, ``/tf``) and last the summary (``/arm26/episode``). An episode counts as
 recorded once its summary chunk is in the file, so a kill of the process at any moment loses
 at most the episode being written. The file is ``fdatasync``-ed in a background thread at most
-every ``sync_interval`` seconds (power-loss safety).
+every ``sync_interval`` seconds (power-loss safety). :meth:`RunWriter.resume` continues a
+file: its complete episodes are copied, message by message and in the same chunks, into a
+fresh file that then replaces it.
 """
 
 from __future__ import annotations
@@ -14,15 +16,17 @@ import json
 import math
 import os
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import mcap.writer
 import numpy as np
+import zstandard
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
-from mcap.writer import CompressionType, Writer
 
 from ..model import ArmModel
 from ..trajectory import Trajectory
@@ -32,6 +36,7 @@ from .common import (
     FORMAT,
     GAP_NS,
     MODEL_ATTACHMENT,
+    MUSCLE_RATE,
     MUSCLE_SERIES,
     TF_EVERY,
     TOPIC_EPISODE,
@@ -43,6 +48,7 @@ from .common import (
     TRAJECTORY_ENCODING,
     VIEW_RATE,
     _dumps,
+    _plain,
     environment,
     message_json,
     message_value,
@@ -51,56 +57,66 @@ from .viewing import Viewer
 
 #: Seconds between the background fdatasyncs (RunWriter's ``sync_interval``).
 SYNC_INTERVAL = 1.0
+#: zstd level of the chunks: mcap 1.6 compresses at zstd's default, 3, and has no parameter
+#: for it; level 1 takes half the time and on the viewing JSON is 17 % smaller.
+ZSTD_LEVEL = 1
 _fdatasync = getattr(os, "fdatasync", os.fsync)
 _monotonic = time.monotonic
 _RECORD = [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
            ("log", "<u8"), ("publish", "<u8")]
 
 
-class _Writer(Writer):
-    """``mcap.writer.Writer`` with :meth:`add_messages`, many messages on one channel in one
-    call: ~700 messages per episode through ``add_message`` cost ~8 ms, most of a run's time
-    budget for recording. It appends the same records and index entries as ``add_message``
-    would, to the chunk in progress; this relies on the private ``_Writer__chunk_builder``
-    and ``_Writer__statistics`` of mcap 1.6 (pinned in pyproject.toml; the tests read the
-    files back with ``mcap.reader`` and compare)."""
+class _Zstd:
+    """Stands in for the ``zstandard`` module in ``mcap.writer`` while :class:`_Writer`
+    finishes a chunk (mcap 1.6 calls ``zstandard.compress(data)`` there). A compressor per
+    call (8 us): they are not thread-safe; another thread's writer at the same moment gets
+    either level, both plain zstd."""
+
+    @staticmethod
+    def compress(data: bytes) -> bytes:
+        return zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(data)
+
+
+class _Writer(mcap.writer.Writer):
+    """``mcap.writer.Writer`` with chunks compressed at :data:`ZSTD_LEVEL` and
+    :meth:`add_messages`, many messages on one channel in one call (~400 messages per episode
+    through ``add_message`` cost ~4 ms, a third of the time budget for recording). This relies
+    on mcap 1.6's private ``_Writer__chunk_builder`` and ``_Writer__statistics`` (pinned in
+    pyproject.toml; the tests read the files back with ``mcap.reader`` and compare)."""
+
+    def flush(self) -> None:
+        mcap.writer.zstandard = _Zstd
+        try:
+            super().flush()
+        finally:
+            mcap.writer.zstandard = zstandard
 
     def add_messages(self, channel_id: int, times: Sequence[int], payloads, sequence: int = 0
                      ) -> None:
-        """``payloads``: a list of bytes, or the rows of an (n, L) uint8 array."""
+        """The records and index entries ``add_message`` would append to the chunk in
+        progress; ``payloads``: a list of bytes, or the rows of an (n, L) uint8 array."""
         if not len(payloads):
             return
-        builder = self._Writer__chunk_builder
-        stats = self._Writer__statistics
         times = np.asarray(times, dtype=np.int64)
-        if not isinstance(payloads, np.ndarray):
-            if len({len(p) for p in payloads}) > 1:          # not from this package's writer
-                for t, data in zip(times.tolist(), payloads, strict=True):
-                    self.add_message(channel_id, t, data, t, sequence)
-                return
+        if not isinstance(payloads, np.ndarray):              # of one length (JsonRows)
             payloads = np.frombuffer(b"".join(payloads), np.uint8).reshape(len(times), -1)
         n, size = payloads.shape
         head = np.zeros(n, dtype=_RECORD)
-        head["op"], head["length"], head["channel"] = 5, 22 + size, channel_id
-        head["sequence"] = sequence
-        head["log"] = head["publish"] = times
+        head["op"], head["length"], head["channel"] = Opcode.MESSAGE, 22 + size, channel_id
+        head["sequence"], head["log"], head["publish"] = sequence, times, times
         records = np.empty((n, 31 + size), dtype=np.uint8)
         records[:, :31] = head.view(np.uint8).reshape(n, 31)
         records[:, 31:] = payloads
+        builder, stats = self._Writer__chunk_builder, self._Writer__statistics
         offsets = builder.count + (31 + size) * np.arange(n, dtype=np.int64)
         builder.record_writer.write(records)
         lo, hi = int(times.min()), int(times.max())
-        if builder.num_messages == 0:
-            builder.message_start_time = lo
-        builder.message_start_time = min(builder.message_start_time, lo)
-        builder.message_end_time = max(builder.message_end_time, hi)
+        for rec, count in ((builder, builder.num_messages), (stats, stats.message_count)):
+            rec.message_start_time = min(rec.message_start_time, lo) if count else lo
+            rec.message_end_time = max(rec.message_end_time, hi)
         builder.num_messages += n
         builder.message_indices.setdefault(channel_id, _MessageIndex(channel_id, [])
                                            ).records.append(np.stack([times, offsets], axis=1))
-        if stats.message_count == 0:
-            stats.message_start_time = lo
-        stats.message_start_time = min(stats.message_start_time, lo)
-        stats.message_end_time = max(stats.message_end_time, hi)
         stats.channel_message_counts[channel_id] += n
         stats.message_count += n
 
@@ -133,9 +149,8 @@ class RunWriter:
         overwrite: replace an existing file (default: FileExistsError).
         fsync, sync_interval: ``fdatasync`` in the background after an episode when the last
             sync is at least ``sync_interval`` s old (0: every episode), and at close.
-        muscle_series: ``"viewing"`` (default): the per-muscle arrays are kept once, in the
-            100 Hz ``/arm26/state``, to :data:`VIEW_PRECISION`; ``"exact"``: also exactly
-            (float64 at 100 Hz) in the trajectory message.
+        muscle_series: ``"viewing"`` (default): the per-muscle arrays gamma, act, l_ce, f_mtu
+            at 100 Hz to :data:`VIEW_PRECISION`; ``"exact"``: all six exactly (float64).
     """
 
     def __init__(self, path: str | Path, config: Mapping[str, Any], model: ArmModel, *,
@@ -174,7 +189,7 @@ class RunWriter:
         self._closed = False
         self._viewer = Viewer(model)
         self._consts = predict.constants(model)
-        self._live = live.sink()
+        self._live = live.SINK
 
     def _open(self, env: dict[str, str], resumes: list[dict]) -> None:
         """Start ``<path>.tmp``: header, metadata, model, schemas, channels, /arm26/run."""
@@ -182,8 +197,7 @@ class RunWriter:
 
         self._tmp = self.path.with_name(self.path.name + ".tmp")
         self._file = open(self._tmp, "wb")  # noqa: SIM115 (kept open for the run)
-        w = self._mcap = _Writer(self._file, chunk_size=1 << 62,
-                                 compression=CompressionType.ZSTD)
+        w = self._mcap = _Writer(self._file, chunk_size=1 << 62)
         w.start(profile="", library=f"arm26/{__version__} mcap-python")
         model = self.model
         w.add_metadata("arm26.config", {
@@ -198,7 +212,8 @@ class RunWriter:
         w.add_metadata("arm26.model", model_meta)
         w.add_metadata("arm26.recording", {
             "muscle_series": self.muscle_series, "trajectory_version": str(VERSION),
-            "view_rate": repr(VIEW_RATE), "tf_every": str(TF_EVERY)})
+            "muscle_rate": repr(MUSCLE_RATE), "view_rate": repr(VIEW_RATE),
+            "tf_every": str(TF_EVERY)})
         for r in resumes:
             w.add_metadata("arm26.resume", r)
         w.add_attachment(0, 0, MODEL_ATTACHMENT, "application/xml", model.xml.encode())
@@ -261,12 +276,11 @@ class RunWriter:
             s["endpoint"] = [float(x) for x in traj.endpoint]
         J = float(s["J_total"])
         best, best_i = self._best
-        is_best = J < best  # NaN never becomes the best
-        if is_best:
+        if J < best:                          # NaN never becomes the best
             best, best_i = J, index
         s.setdefault("best_so_far", best if best_i >= 0 else J)
         s.setdefault("best_index", best_i if best_i >= 0 else index)
-        s.setdefault("is_best", bool(is_best))
+        s.setdefault("is_best", best_i == index)
         self._best = (best, best_i)
         s["t_start_ns"] = self._t_next_ns
         s["t_start"] = self._t_next_ns / 1e9
@@ -302,17 +316,15 @@ class RunWriter:
         t0 = self._t_next_ns
         data = encode_trajectory(traj, index, self._consts, muscle_series=self.muscle_series)
         times, state, tf_times, tf = self._viewer.messages(traj, index, t0)
-        groups = [[(TOPIC_TRAJECTORY, [t0], [data])],
-                  [(TOPIC_SCENE, [t0], [self._viewer.scene(t0)]), (TOPIC_STATE, times, state),
-                   (TOPIC_TF, tf_times, tf)],
-                  [(TOPIC_EPISODE, [t0], [summary_bytes])]]
         self._wait_sync()
-        self._write_chunks(groups, index)
+        self._write_chunks([[(TOPIC_TRAJECTORY, [t0], [data])],
+                            [(TOPIC_SCENE, [t0], [self._viewer.scene(t0)]),
+                             (TOPIC_STATE, times, state), (TOPIC_TF, tf_times, tf)],
+                            [(TOPIC_EPISODE, [t0], [summary_bytes])]], index)
         if self._fsync and _monotonic() - self._last_sync >= self.sync_interval:
             self._last_sync = _monotonic()
             self._pending = self._pool.submit(_fdatasync, self._file.fileno())
-        self.episodes.append(message_value(summary_bytes))
-        self._t_next_ns = t0 + int(round(s["duration"] * 1e9)) + GAP_NS
+        self._after_episode(message_value(summary_bytes))
         return self.episodes[-1]
 
     def _write_chunks(self, groups: list, index: int) -> None:
@@ -323,6 +335,13 @@ class RunWriter:
             self._mcap.flush()
         if self._live:
             self._live.log([m for g in groups for m in g])
+
+    def _after_episode(self, s: dict) -> None:
+        """Advance the writer past a recorded episode summary (write_episode, resume, bench)."""
+        if float(s["J_total"]) < self._best[0]:
+            self._best = (float(s["J_total"]), int(s["index"]))
+        self.episodes.append(s)
+        self._t_next_ns = int(s["t_start_ns"]) + int(round(float(s["duration"]) * 1e9)) + GAP_NS
 
     def close(self, status: str = "finished") -> None:
         """Write the MCAP summary section and footer and close the file (idempotent)."""
@@ -351,19 +370,62 @@ class RunWriter:
             self.close(status=f"aborted: {exc_type.__name__}: {exc}")
 
     @classmethod
-    def resume(cls, path: str | Path, **kwargs) -> RunWriter:
-        """Reopen a run file to append episodes (:func:`arm26.recording.resume.resume`)."""
-        from .resume import resume
+    def resume(cls, path: str | Path, *, config: Mapping[str, Any] | None = None,
+               model: ArmModel | None = None, fsync: bool = True,
+               sync_interval: float = SYNC_INTERVAL, muscle_series: str | None = None,
+               config_update: Mapping[str, Any] | None = None) -> RunWriter:
+        """Reopen a run file (interrupted or finished) to append episodes, from
+        ``writer.n_episodes`` on; an unfinished last episode is dropped (with a warning).
 
-        return resume(cls, path, **kwargs)
+        ``config``, ``model``, ``muscle_series``: if given, must equal the recorded ones
+        (ValueError otherwise). ``config_update``: keys of the configuration this resume
+        changes (an experiment's larger budget); the ``arm26.resume`` record notes the resume
+        and keeps the old values. ``writer.episodes`` holds the kept summaries, with the exact
+        float64 ``u`` and ``J_total`` the optimiser was told.
+        """
+        from .reader import read_run
 
-    def _after_episode(self, s: dict) -> None:
-        """Advance the writer past a recorded episode summary (resume, bench)."""
-        J = float(s["J_total"])
-        if J < self._best[0]:
-            self._best = (J, int(s["index"]))
-        self.episodes.append(s)
-        self._t_next_ns = int(s["t_start_ns"]) + int(round(float(s["duration"]) * 1e9)) + GAP_NS
+        path = Path(path)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            run = read_run(path)
+        dropped = [str(c.message) for c in caught if issubclass(c.category, RuntimeWarning)]
+        if config is not None and _plain(dict(config)) != _plain(run.config):
+            diff = sorted(k for k in set(config) | set(run.config)
+                          if _plain(config.get(k)) != _plain(run.config.get(k)))
+            raise ValueError(f"{path}: config differs from the recorded one in {diff}")
+        recorded = run.model()
+        if model is not None and model.sha256 != recorded.sha256:
+            raise ValueError(f"{path}: model differs from the recorded one (SHA-256 "
+                             f"{model.sha256[:12]} vs {recorded.sha256[:12]})")
+        if muscle_series not in (None, run.muscle_series):
+            raise ValueError(f"{path}: muscle_series {muscle_series!r} differs from the "
+                             f"recorded {run.muscle_series!r}")
+        update = json.loads(_dumps(dict(config_update or {})))
+        changed = {k: run.config.get(k) for k, v in update.items() if run.config.get(k) != v}
+        writer = cls.__new__(cls)
+        writer._setup(path, {**run.config, **update}, recorded, fsync, run.muscle_series,
+                      sync_interval)
+        now = environment()
+        record = {**({"config_was": _dumps(changed)} if changed else {}),
+                  "resumed_utc": now["created_utc"], "kept_episodes": str(len(run)),
+                  "was_complete": "true" if run.complete else "false",
+                  "dropped": "; ".join(dropped), "environment": _dumps(now)}
+        if dropped:
+            warnings.warn(f"{path}: resuming an interrupted run after its {len(run)} complete "
+                          f"episode(s)", RuntimeWarning, stacklevel=2)
+        writer._open(run.environment, [*run.resumes, record])
+        for i, summary in enumerate(run.episodes):
+            chunks: list[dict[str, tuple[list, list]]] = [{}, {}, {}]
+            for topic, t, data in run.messages(i):
+                k = 0 if topic == TOPIC_TRAJECTORY else 2 if topic == TOPIC_EPISODE else 1
+                times, payloads = chunks[k].setdefault(topic, ([], []))
+                times.append(t)
+                payloads.append(data)
+            writer._write_chunks([[(topic, *tp) for topic, tp in c.items()] for c in chunks], i)
+            writer._after_episode(summary)
+        writer._commit()
+        return writer
 
 
 def channels(model: ArmModel) -> dict[str, tuple[str, str, dict, str]]:

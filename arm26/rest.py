@@ -951,6 +951,8 @@ def local_rest_hands(model: ArmModel, U: np.ndarray, q_init: np.ndarray | None =
     q = np.empty((m_rows, 2))
     dq = np.empty((m_rows, 2, n))
     if known is None:
+        if q_init is None:
+            raise ValueError("local_rest_hands needs q_init or known solutions")
         (UA, QA, DA), (UB, QB, DB) = _NO_KNOWN, _NO_KNOWN
         Q0 = np.ascontiguousarray(q_init, dtype=float)
     else:

@@ -40,7 +40,8 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 OPTIMIZERS = ("bo", "random")
 TASKS = ("manifold", "point")
 #: Defaults of the options that define a run (kept None in the parser so that --resume can tell
-#: which ones the user gave).
+#: which ones the user gave). Literals, so that --help imports nothing heavy; they equal
+#: experiment.DEFAULT_BETA, DEFAULT_MIN_DISTANCE and DEFAULT_TOL (tests/test_run_cli.py checks).
 DEFAULTS: dict[str, Any] = {"cost": "je", "optimizer": "bo", "iters": 600, "init": 10,
                             "beta": 1.0, "restarts": 30, "seed": 0, "task": "manifold",
                             "duration": "free", "batch": 1, "constraint": "task",

@@ -36,3 +36,29 @@ def setA_model(model_path_setA):
     import arm26
 
     return arm26.load_model(model_path_setA)
+
+
+@pytest.fixture
+def failing_simulation(monkeypatch):
+    """Make the experiment's 1st and 4th simulated episodes fail (status "failed:nonfinite",
+    NaN hand): the failure-penalty tests' stand-in for a diverging simulation."""
+    import dataclasses
+
+    import numpy as np
+
+    from arm26 import experiment
+
+    real = experiment._simulate
+    calls = [0]
+
+    def failing(model, U, duration, sim):
+        out = []
+        for tr in real(model, U, duration, sim):
+            calls[0] += 1
+            if calls[0] in (1, 4):
+                tr = dataclasses.replace(tr, status="failed:nonfinite",
+                                         hand=np.full_like(tr.hand, np.nan))
+            out.append(tr)
+        return out
+
+    monkeypatch.setattr(experiment, "_simulate", failing)

@@ -6,7 +6,6 @@ disk and the full default budget are tested in tests/test_run_cli.py.
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import json
 import math
@@ -135,23 +134,8 @@ def test_point_task_and_sim_options(default_model, tmp_path):
 
 
 # --------------------------------------------------------------------------- failures
-def test_failed_episodes_get_a_finite_penalty(default_model, tmp_path, monkeypatch):
-    from arm26 import experiment
-
-    real = experiment._simulate
-    calls = [0]
-
-    def failing(model, U, duration, sim):
-        out = []
-        for tr in real(model, U, duration, sim):
-            calls[0] += 1
-            if calls[0] in (1, 4):       # the very first one and a later one fail
-                tr = dataclasses.replace(tr, status="failed:nonfinite",
-                                         hand=np.full_like(tr.hand, np.nan))
-            out.append(tr)
-        return out
-
-    monkeypatch.setattr(experiment, "_simulate", failing)
+def test_failed_episodes_get_a_finite_penalty(default_model, tmp_path, failing_simulation):
+    # the first episode and the fourth fail (conftest.failing_simulation)
     res = _run(default_model, tmp_path, n_init=3, iters=3)
     eps = read_run(res.path).episodes
     told = np.array([e["J_total"] for e in eps])

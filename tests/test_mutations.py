@@ -229,28 +229,10 @@ def test_step_counts_of_the_step_size_control(default_model, name, u):
     assert abs(tr.meta["rejected_steps"] - rejected) <= max(2, 0.1 * rejected), tr.meta
 
 
-def test_failure_penalty_is_the_documented_one(default_model, tmp_path, monkeypatch):
+def test_failure_penalty_is_the_documented_one(default_model, tmp_path, failing_simulation):
     """docs/run.md: worst + 0.1 * max(worst - best, |worst|, 1e-6) over the valid episodes
     before it, 1.0 before there is any - with the numbers written out, not the module's own
     constants (a test that used PENALTY_MARGIN could not catch a changed margin)."""
-    import dataclasses
-
-    from arm26 import experiment
-
-    real = experiment._simulate
-    calls = [0]
-
-    def failing(model, U, duration, sim):
-        out = []
-        for tr in real(model, U, duration, sim):
-            calls[0] += 1
-            if calls[0] in (1, 4):
-                tr = dataclasses.replace(tr, status="failed:nonfinite",
-                                         hand=np.full_like(tr.hand, np.nan))
-            out.append(tr)
-        return out
-
-    monkeypatch.setattr(experiment, "_simulate", failing)
     res = run_experiment(default_model, cost="je", iters=3, n_init=3, duration=0.3,
                          constraint="penalty", out_dir=tmp_path, fsync=False)
     J = res.J

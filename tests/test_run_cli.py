@@ -64,6 +64,16 @@ def _check_outputs(summary_path: Path) -> dict:
 
 
 # --------------------------------------------------------------------------- every cost key
+def test_cli_defaults_are_the_experiments():
+    """run.DEFAULTS repeats the experiment's defaults as literals (a light --help): equal."""
+    from arm26 import experiment
+    from arm26.run import DEFAULTS
+
+    assert DEFAULTS["beta"] == experiment.DEFAULT_BETA
+    assert DEFAULTS["min_distance"] == experiment.DEFAULT_MIN_DISTANCE
+    assert DEFAULTS["tol"] == experiment.DEFAULT_TOL
+
+
 def test_all_costs_small_budget_in_parallel(tmp_path):
     r = _cli(["--cost", "all", "--iters", "2", "--init", "2", "--jobs", "2", *SMALL,
               "--out", "out"], tmp_path)

@@ -239,7 +239,8 @@ def _time_arm(path: str, n: int, iters: int) -> tuple[list, list, list]:
     episodes = run.episodes[:n]
     st = _restore(cfg, episodes, model, task_from_dict(cfg["task"]))
     free = BayesianOptimizer([[0.0, 1.0]] * model.n_muscles, seed=cfg["seed"],
-                             beta=st.opt.beta, min_distance=st.opt.min_distance)
+                             beta=st.opt.beta, min_distance=st.opt.min_distance,
+                             ard=st.opt.ard)
     free.tell(np.array([e["u"] for e in episodes]), np.array([_told(e) for e in episodes]))
     cpu, wall, base = [], [], []
     for i in range(iters + 1):

@@ -94,6 +94,10 @@ PAPER_BETA = 0.01
 #: deterministic episode teaches nothing when run again, and 1 % of stimulation is below what
 #: any cost resolves (0 is the paper's algorithm).
 DEFAULT_MIN_DISTANCE = 0.01
+#: One GP length scale per muscle (ARD) in arm26's runs; the paper's kernel has one for all six.
+#: Measured on the nine costs (task mode, seed 0, 610 episodes, docs/optim.md "Is the optimum
+#: found?"): better for six, within 5 % of the best known J_opt for 7 of 9 against 5 of 9.
+DEFAULT_ARD = True
 #: Default number of points per random-search ask (one simulate_batch call each).
 RANDOM_CHUNK = 10
 #: Number of best episodes whose trajectories the result keeps (five best hand paths).
@@ -836,7 +840,7 @@ def run_experiment(
     tol: float = DEFAULT_TOL,
     pool: int = DEFAULT_POOL,
     transform: str = "log",
-    ard: bool = False,
+    ard: bool = DEFAULT_ARD,
     min_distance: float = DEFAULT_MIN_DISTANCE,
 ) -> RunResult:
     """Run one optimisation (module docstring) and record it; returns a :class:`RunResult`.
@@ -850,7 +854,8 @@ def run_experiment(
         iters, n_init: the budget is ``n_init + iters`` episodes (paper: 10 + 600).
         beta, restarts: UCB weight and acquisition restarts (BO only; default 1 and 30; the
             paper's beta is 0.01, :data:`PAPER_BETA`).
-        ard: BO only: one GP length scale per muscle instead of the paper's single one.
+        ard: BO only: one GP length scale per muscle (default) or, False, the paper's single
+            one.
         min_distance: BO only: no proposal closer than this (Euclidean, in u) to an episode
             already run (default 0.01; 0: the paper's algorithm, which repeats its incumbent).
         seed: seeds the optimiser (the simulations are deterministic).

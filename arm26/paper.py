@@ -69,6 +69,8 @@ def _parser() -> argparse.ArgumentParser:
       "collapses onto its incumbent: docs/optim.md)")
     a("--min-distance", type=float, metavar="DU", help="no BO proposal closer than DU (in u) "
       "to an episode already run (default 0.01; 0 = the paper's algorithm)")
+    a("--ard", action=argparse.BooleanOptionalAction, default=None, help="one GP length scale "
+      "per muscle in every BO run (default; --no-ard: the paper's single one, docs/optim.md)")
     a("--time-cap", type=float, help="longest free movement [s] (default: the simulator's 5 s)")
     a("--model", help="MJCF file (default: the packaged arm)")
     a("--quick", action="store_true", help=f"a small study: --iters {QUICK['iters']} --repeats "
@@ -94,7 +96,8 @@ def _settings(args: argparse.Namespace):
              "compare": args.compare, "fixed_duration": args.fixed_duration,
              "point_height": args.point_height, "weight": args.weight,
              "constraint": args.constraint, "tol": args.tol, "beta": args.beta,
-             "min_distance": args.min_distance, "time_cap": args.time_cap, "model": args.model}
+             "min_distance": args.min_distance, "ard": args.ard, "time_cap": args.time_cap,
+             "model": args.model}
     kw = {k: v for k, v in given.items() if v is not None}
     for k, v in quick.items():
         kw.setdefault(k, v)

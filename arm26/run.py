@@ -41,11 +41,12 @@ OPTIMIZERS = ("bo", "random")
 TASKS = ("manifold", "point")
 #: Defaults of the options that define a run (kept None in the parser so that --resume can tell
 #: which ones the user gave). Literals, so that --help imports nothing heavy; they equal
-#: experiment.DEFAULT_BETA, DEFAULT_MIN_DISTANCE and DEFAULT_TOL (tests/test_run_cli.py checks).
+#: experiment.DEFAULT_BETA, DEFAULT_MIN_DISTANCE, DEFAULT_TOL and DEFAULT_ARD
+#: (tests/test_run_cli.py checks).
 DEFAULTS: dict[str, Any] = {"cost": "je", "optimizer": "bo", "iters": 600, "init": 10,
                             "beta": 1.0, "restarts": 30, "seed": 0, "task": "manifold",
                             "duration": "free", "batch": 1, "constraint": "task",
-                            "tol": 0.005, "ard": False,
+                            "tol": 0.005, "ard": True,
                             "min_distance": 0.01}
 #: Figures written per run: file suffix -> what it shows.
 FIGURES = {"paths": "five best hand paths, bar and start posture",
@@ -77,9 +78,9 @@ def _parser() -> argparse.ArgumentParser:
     a("--beta", type=float, help="UCB weight beta (default 1; the paper's 0.01 re-runs its "
       "incumbent for most of the budget and misses the optimum: docs/optim.md)")
     a("--restarts", type=int, help="random restarts of the acquisition maximiser (default 30)")
-    a("--ard", action="store_true", default=None,
-      help="BO: one GP length scale per muscle (automatic relevance determination) instead of "
-      "the paper's single one")
+    a("--ard", action=argparse.BooleanOptionalAction, default=None,
+      help="BO: one GP length scale per muscle (automatic relevance determination, default: "
+      "measured better, docs/optim.md); --no-ard: the paper's single length scale")
     a("--min-distance", type=float, metavar="DU",
       help="BO: never propose a stimulation closer than DU (Euclidean, in u) to one already "
       "run; default 0.01 (0: the paper's algorithm, which re-runs its incumbent; "
@@ -493,7 +494,8 @@ def run_job(job: dict, progress: Callable | None = None) -> dict:
             batch_size=job["batch_size"], cost_options=job.get("cost_options"), path=path,
             resume=path if path is not None and Path(path).exists() else None,
             constraint=job.get("constraint") or "task",
-            tol=job.get("tol") or 0.005, ard=bool(job.get("ard")),
+            tol=job.get("tol") or 0.005,
+            ard=DEFAULTS["ard"] if job.get("ard") is None else bool(job["ard"]),
             min_distance=job.get("min_distance") or 0.0)
     stem = result.path.resolve().with_suffix("")
     outputs = {"mcap": str(result.path.resolve())}

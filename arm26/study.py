@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from .experiment import (
+    DEFAULT_ARD,
     DEFAULT_BETA,
     DEFAULT_MIN_DISTANCE,
     DEFAULT_POOL,
@@ -122,6 +123,7 @@ class Settings:
         beta, restarts: GP-UCB settings (1, 30; the paper's beta is 0.01, docs/optim.md).
         min_distance: no BO proposal closer than this to an episode already run (0.01 in u;
             0: the paper's algorithm).
+        ard: one GP length scale per muscle (default) or, False, the paper's single one.
         fixed_duration: the fixed movement duration [s] of the je variant of Fig. 4 (1 s).
         point_height: the target of the point-to-point task (Fig. S1), on the bar's line at this
             height above the shoulder [% of the arm length L] (0: shoulder height; the paper
@@ -140,6 +142,7 @@ class Settings:
     compare: int = 3
     beta: float = DEFAULT_BETA
     min_distance: float = DEFAULT_MIN_DISTANCE
+    ard: bool = DEFAULT_ARD
     restarts: int = 30
     fixed_duration: float = 1.0
     point_height: float = 0.0
@@ -154,6 +157,8 @@ class Settings:
             raise ValueError(f"constraint must be 'task' or 'penalty', got {self.constraint!r}")
         if self.constraint == "task" and self.weight is not None:
             raise ValueError("weight applies to the penalty mode only (constraint='penalty')")
+        if not isinstance(self.ard, bool | np.bool_):
+            raise ValueError(f"ard must be True or False, got {self.ard!r}")
         if not (math.isfinite(float(self.tol)) and self.tol > 0):
             raise ValueError(f"tol must be a positive distance [m], got {self.tol!r}")
         for name, low in (("iters", 1), ("n_init", 1), ("repeats", 1), ("compare", 2),
@@ -260,7 +265,7 @@ def job(run: StudyRun, settings: Settings, out: str | Path, model: ArmModel) -> 
             "out": str(path.parent), "path": str(path), "resume": None, "figures": False,
             "cost_options": _cost_options(settings), "label": run.id,
             "constraint": settings.constraint, "tol": settings.tol,
-            "min_distance": settings.min_distance}
+            "min_distance": settings.min_distance, "ard": settings.ard}
 
 
 def _plain(x: Any) -> Any:
@@ -287,7 +292,7 @@ def run_state(run: StudyRun, settings: Settings, out: str | Path, model: ArmMode
                            run.seed, run.duration, 1, RANDOM_CHUNK, _sim(settings),
                            _cost_options(settings),
                            _constraint_config(settings.constraint, settings.tol, DEFAULT_POOL),
-                           min_distance=settings.min_distance)
+                           ard=settings.ard, min_distance=settings.min_distance)
     diff = _config_differences(rec.config, planned)
     if diff:
         raise StudyError(f"{path} was made with other settings ({'; '.join(diff)}); use "

@@ -432,11 +432,12 @@ def test_warnings_inside_a_run_are_recorded_not_leaked(default_model, tmp_path, 
 
 
 def test_ard_is_recorded_and_used(default_model, tmp_path):
-    """--ard: recorded only when on (the paper's configuration is unchanged), honoured by the
-    optimiser and on resume, and it changes the proposals once the GP is fitted."""
-    plain = _run(default_model, tmp_path / "plain", iters=3, beta=1.0)
+    """ARD: the default, recorded only when on (the paper's isotropic configuration is recorded
+    as it was), honoured by the optimiser and on resume, and it changes the proposals once the
+    GP is fitted."""
+    plain = _run(default_model, tmp_path / "plain", iters=3, beta=1.0, ard=False)
     assert "ard" not in plain.config["optimizer_settings"]
-    ard = _run(default_model, tmp_path / "ard", iters=3, beta=1.0, ard=True)
+    ard = _run(default_model, tmp_path / "ard", iters=3, beta=1.0)
     assert ard.config["optimizer_settings"]["ard"] is True
     np.testing.assert_array_equal(ard.U[:3], plain.U[:3])  # the same initial design
     assert not np.array_equal(ard.U[3:], plain.U[3:])

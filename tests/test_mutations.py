@@ -18,7 +18,7 @@ import pytest
 
 import arm26
 import optim
-from arm26.experiment import run_experiment
+from arm26.experiment import DEFAULT_ARD, DEFAULT_MIN_DISTANCE, run_experiment
 from arm26.recording import read_run
 
 GENTLE_U = [0.15, 0.05, 0.25, 0.05, 0.2, 0.05]
@@ -133,7 +133,8 @@ def test_experiment_passes_beta_to_the_optimizer(default_model, tmp_path):
     high = run_experiment(default_model, out_dir=tmp_path / "b", beta=1.0, **kw)
     np.testing.assert_array_equal(low.U[:3], high.U[:3])        # same initial design
     assert not np.array_equal(low.U[3:], high.U[3:])
-    bo = optim.BayesianOptimizer([[0.0, 1.0]] * 6, seed=7, beta=1.0, n_init=3, restarts=30)
+    bo = optim.BayesianOptimizer([[0.0, 1.0]] * 6, seed=7, beta=1.0, n_init=3, restarts=30,
+                                 ard=DEFAULT_ARD, min_distance=DEFAULT_MIN_DISTANCE)
     for u, J in zip(high.U, high.J, strict=True):               # the run is this optimiser's
         np.testing.assert_array_equal(bo.ask() if bo.n_told >= 3 else u, u)
         bo.tell(u, J)
@@ -154,7 +155,7 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
 
     out = tmp_path / "a"
     assert main(["--cost", "eff", "--iters", "3", "--init", "3", "--beta", "1.5",
-                 "--min-distance", "0.02", "--ard",
+                 "--min-distance", "0.02", "--no-ard",
                  "--restarts", "4", "--seed", "5", "--batch", "2", "--weight", "0.02",
                  "--bar-distance", "0.45", "--duration", "free", "--time-cap", "0.4",
                  "--constraint", "penalty", "--out", str(out), "--quiet", "--no-figures"]) == 0
@@ -163,7 +164,7 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     assert c["cost"] == "eff" and c["optimizer"] == "bo"
     assert (c["iters"], c["n_init"], c["seed"]) == (3, 3, 5)
     assert c["optimizer_settings"] == {"seed": 5, "beta": 1.5, "n_init": 3, "restarts": 4,
-                                       "batch_size": 2, "ard": True, "min_distance": 0.02}
+                                       "batch_size": 2, "min_distance": 0.02}
     assert c["cost_options"] == {"weight": 0.02}
     assert c["duration"] is None and c["sim"] == {"time_cap": 0.4}
     assert c["constraint"]["mode"] == "penalty"
@@ -171,7 +172,7 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     task = PointToManifold.for_model(model, bar_distance=0.45)
     assert c["task"] == task.to_dict()
     ref = run_experiment(model, task=task, cost="eff", iters=3, n_init=3, beta=1.5, restarts=4,
-                         seed=5, batch_size=2, ard=True, min_distance=0.02,
+                         seed=5, batch_size=2, ard=False, min_distance=0.02,
                          cost_options={"weight": 0.02},
                          sim={"time_cap": 0.4}, constraint="penalty", out_dir=tmp_path / "ref",
                          fsync=False)

@@ -72,6 +72,7 @@ def test_cli_defaults_are_the_experiments():
     assert DEFAULTS["beta"] == experiment.DEFAULT_BETA
     assert DEFAULTS["min_distance"] == experiment.DEFAULT_MIN_DISTANCE
     assert DEFAULTS["tol"] == experiment.DEFAULT_TOL
+    assert DEFAULTS["ard"] == experiment.DEFAULT_ARD
 
 
 def test_all_costs_small_budget_in_parallel(tmp_path):
@@ -106,7 +107,7 @@ def test_single_run_outputs_and_quiet(tmp_path):
     s = _check_outputs(mcap.with_suffix(".json"))
     assert s["config"]["optimizer_settings"] == {"seed": 0, "beta": 1.0, "n_init": 2,
                                                  "restarts": 30, "batch_size": 1,
-                                                 "min_distance": 0.01}
+                                                 "ard": True, "min_distance": 0.01}
     for k, p in s["outputs"].items():
         assert p in r.stdout, k
 

@@ -84,7 +84,7 @@ def _parser() -> argparse.ArgumentParser:
     a("--min-distance", type=float, metavar="DU",
       help="BO: never propose a stimulation closer than DU (Euclidean, in u) to one already "
       "run; default 0.01 (0: the paper's algorithm, which re-runs its incumbent; "
-      "--beta 0.01 --min-distance 0 is the paper's optimiser)")
+      "--beta 0.01 --min-distance 0 --no-ard is the paper's optimiser)")
     a("--seed", type=int, help="optimiser seed (default 0)")
     a("--batch", type=int, help="BO points per iteration (default 1, the paper; >1 uses the "
       "constant-liar batch and simulates each batch together)")

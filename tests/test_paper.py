@@ -49,6 +49,8 @@ def test_plan_of_the_paper():
         Settings(compare=1)
     with pytest.raises(ValueError, match="time_cap"):
         Settings(time_cap=-1.0)
+    with pytest.raises(ValueError, match="ard"):
+        Settings(ard="yes")
 
 
 def test_point_target_on_the_bar_line():
@@ -164,6 +166,9 @@ def test_partial_runs_continue_and_other_settings_are_refused(tiny_study, tmp_pa
     assert main(["--out", str(out), *TINY, "--init", "3", "--shard", "0/11"]) == 2
     err = capsys.readouterr().err
     assert "other settings" in err and "n_init" in err
+    # the kernel is one too: the runs were made with ARD (the default), --no-ard is refused
+    assert main(["--out", str(out), *TINY, "--no-ard", "--shard", "0/11"]) == 2
+    assert "other settings" in capsys.readouterr().err
     assert run_path(out, first).read_bytes() == before
 
 

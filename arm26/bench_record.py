@@ -218,11 +218,11 @@ def block_sizes(trajs, model) -> dict[str, float]:
             traj, k, consts, muscle_series=mode))) for mode in ("viewing", "exact")}
         out["full"] += sizes["viewing"]
         out["muscle"] += sizes["exact"] - sizes["viewing"]
-        times, state, tf_times, tf = viewer.messages(traj, k, 0)
-        for key, rows in (("state", state), ("tf", tf)):
-            out[key] += len(compress(b"".join(b"\0" * 31 + bytes(r) for r in rows)))
-        out["scene"] += len(compress(viewer.scene(0)))
-        out["index"] += 16 * (times.size + tf_times.size + 1)
+        messages = viewer.messages(traj, k, 0)
+        for key, topic in (("state", "/arm26/state"), ("tf", "/tf"), ("scene", "/arm26/scene")):
+            out[key] += len(compress(b"".join(b"\0" * 31 + m for t, _, m in messages
+                                              if t == topic)))
+        out["index"] += 16 * len(messages)
     return {key: v / max(len(trajs), 1) for key, v in out.items()}
 
 

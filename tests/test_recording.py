@@ -48,8 +48,7 @@ from arm26.recording import (
 )
 from arm26.recording import writer as recw
 from arm26.recording.codec import trajectory_header
-from arm26.recording.common import DECIMALS
-from arm26.recording.viewing import JsonRows, Viewer
+from arm26.recording.viewing import DECIMALS, JsonRows, Viewer
 from arm26.trajectory import TIME_SERIES, Trajectory
 
 CONFIG = {"cost": "je", "task": "manifold", "optimizer": {"name": "bo", "beta": 0.01},
@@ -536,44 +535,6 @@ def test_background_sync_interval(tmp_path, model, monkeypatch):
     assert messages(tmp_path / "s0.0.mcap") == messages(tmp_path / f"s{recw.SYNC_INTERVAL}.mcap")
 
 
-#: SHA-256 of everything read_run gives for tests/data/run_v4.mcap (written by the format-4
-#: recorder: 3 synthetic episodes of test_recording.synthetic, the last one failed), as the
-#: format-4 reader gave it.
-RUN_V4_DIGEST = "46cc722d1bb62cb1295e9a6140cf5b7bf7a341d31d3518f35019e201f717388d"
-
-
-def read_digest(run) -> str:
-    h = hashlib.sha256(json.dumps(run.episodes, sort_keys=True).encode())
-    for i in range(len(run)):
-        t = run.trajectory(i)
-        for k in ("t", "q", "qd", "qdd", "hand", "hand_vel", "tau", "u", "u0") + MUSCLE_FIELDS:
-            h.update(np.ascontiguousarray(getattr(t, k)).tobytes())
-        h.update(repr((t.scalar_fields(), sorted(t.meta.items()))).encode())
-    return h.hexdigest()
-
-
-def test_format_4_files_read_and_resume(tmp_path, model):
-    """A format-4 file reads as the format-4 reader read it (the muscle arrays of its
-    "viewing" episodes from /arm26/state); resumed, its episodes are copied as they are and
-    the new ones written in format 5."""
-    src = Path(__file__).parent / "data" / "run_v4.mcap"
-    run = read_run(src, validate=True)
-    assert run.format == "arm26.run/4" and run.complete and len(run) == 3
-    assert read_digest(run) == RUN_V4_DIGEST
-    path = tmp_path / "v4.mcap"
-    path.write_bytes(src.read_bytes())
-    w = RunWriter.resume(path)
-    tr = synthetic(model, 4, n=90)
-    w.write_episode(3, tr, summary(tr, 0.125))
-    w.close()
-    again = read_run(path)
-    assert again.format == "arm26.run/5" and len(again) == 4
-    for i in range(3):
-        assert_same(again.trajectory(i), run.trajectory(i))
-    assert_stored(tr, again.trajectory(3), mode="viewing")
-    assert again.episodes[3]["best_index"] == 3
-
-
 def test_muscle_series_choice_and_older_formats(tmp_path, model):
     """muscle_series is "viewing" or "exact" (else ValueError); a file of an older format (the
     format-3 recorder, kept in tools/) gets a message naming its format and what to do."""
@@ -592,8 +553,27 @@ def test_muscle_series_choice_and_older_formats(tmp_path, model):
     with v3.RunWriter(tmp_path / "v3.mcap", CONFIG, model) as w:
         w.write_episode(0, tr, summary(tr, 1.0))
     with pytest.raises(RecordingError, match=r"v3\.mcap: file format 'arm26\.run/3'.*reads "
-                                             r"arm26\.run/4 and arm26\.run/5 only\. Re-run"):
+                                             r"arm26\.run/5 only\. Re-run"):
         read_run(tmp_path / "v3.mcap")
+
+
+def test_a_format_4_file_is_refused_with_what_to_do(tmp_path, model, monkeypatch):
+    """Format 4 (arm26 until format 5) is no longer read: the message names the format, to
+    re-record, and the last commit that reads it; resuming refuses it the same way."""
+    monkeypatch.setattr(recw, "FORMAT", "arm26.run/4")
+    tr = synthetic(model, 1, n=60)
+    write_run(tmp_path / "v4.mcap", model, [tr], [1.0])
+    monkeypatch.undo()
+    before = (tmp_path / "v4.mcap").read_bytes()
+    message = (r"v4\.mcap: file format 'arm26\.run/4'; this version of arm26 reads "
+               r"arm26\.run/5 only\. Re-run the experiment.*arm26\.run/4: arm26 up to git "
+               r"commit 16f6213")
+    with pytest.raises(RecordingError, match=message):
+        read_run(tmp_path / "v4.mcap")
+    with pytest.raises(RecordingError, match=message):
+        RunWriter.resume(tmp_path / "v4.mcap")
+    assert (tmp_path / "v4.mcap").read_bytes() == before
+    assert not (tmp_path / "v4.mcap.tmp").exists()
 
 
 # --------------------------------------------------------------------------- corruption
@@ -627,7 +607,7 @@ def test_not_mcap_and_corrupted_files(tmp_path, run_file, model):
         read_run(other)
 
     run = read_run(path)
-    start, length = _span(path, run._refs[1].data[0].offset)    # episode 1's trajectory chunk
+    start, length = _span(path, run._chunks[1][0][0])    # episode 1's trajectory chunk
     bad = _flip(path, tmp_path / "bad_traj.mcap", start + length // 2)
     damaged = read_run(bad)                   # found when that trajectory is read
     assert len(damaged) == 4
@@ -650,7 +630,7 @@ def test_not_mcap_and_corrupted_files(tmp_path, run_file, model):
     with pytest.raises(RecordingError, match=r"bad_config\.mcap: corrupted: the arm26\.config"):
         read_run(bad)
     # damage episode 2's summary chunk: read_run itself fails, naming the episode
-    start, length = _span(path, run._refs[2].summary_chunk.offset)
+    start, length = _span(path, run._chunks[2][-1][0])
     bad = _flip(path, tmp_path / "bad_summary.mcap", start + length - 3)
     with pytest.raises(RecordingError, match=r"bad_summary\.mcap: episode 2: damaged summary"):
         read_run(bad)

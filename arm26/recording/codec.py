@@ -10,8 +10,7 @@ name), for q and qd the same against y[i-1] plus the integral of qd, qdd over th
 muscle arrays of a "viewing" message round(x 10^d) as int64 (``"decimals"``), read back as the
 value their decimal text parses to; the rest the values (qdd, t with pcodec's 3rd- and
 4th-order differences). Other arrays (u, u0) are stored raw. A CRC-32 of the decoded arrays
-guards the decoding. Version 4 (format arm26.run/4): one blob per series, no integral or
-decimals columns (its "viewing" messages hold no muscle arrays: its /arm26/state does).
+guards the decoding.
 """
 
 from __future__ import annotations
@@ -19,7 +18,6 @@ from __future__ import annotations
 import json
 import struct
 import zlib
-from collections.abc import Mapping
 from dataclasses import fields
 
 import numba
@@ -32,16 +30,15 @@ from . import predict
 from .common import (
     MUSCLE_DECIMALS,
     MUSCLE_FIELDS,
-    MUSCLE_SERIES,
     VIEW_PRECISION,
     _plain,
     _unplain,
+    check_muscle_series,
     muscle_every,
 )
 
 MAGIC = b"ARM26TRJ"
 VERSION = 5
-READ_VERSIONS = (4, 5)
 #: pcodec's level and the order of the differences it takes, measured on the default run
 #: (docs/recording.md): level 6 is within 1 % of level 8 at 3/4 of its time and 5-10 %
 #: smaller than level 4; residuals without differences; other arrays pcodec's own choice.
@@ -52,8 +49,8 @@ _CONFIGS = {k: ChunkConfig(compression_level=PCODEC_LEVEL, delta_spec=DeltaSpec.
 _AUTO = ChunkConfig(compression_level=PCODEC_LEVEL)
 _SIGN_OFF = np.int64(0x7FFFFFFFFFFFFFFF)
 _MISSING = np.iinfo(np.int64).min          # a quantized value that is not a finite number
-#: the integral predictions, in decoding order: (field, its derivative)
-_INTEGRALS = (("qd", "qdd"), ("q", "qd"))
+#: the integral predictions: field -> its derivative
+_INTEGRALS = {"q": "qd", "qd": "qdd"}
 #: meta keys a decoded trajectory gains (they describe the storage, not the simulation).
 STORAGE_META = ("muscle_every", "muscle_series", "muscle_precision")
 
@@ -83,45 +80,41 @@ def _integrate(r, steps):  # pragma: no cover (compiled)
     return y
 
 
-def _muscle_step(traj: Trajectory) -> int:
-    """Row step of the muscle arrays to store: k > 0 subsample by k, -k already on the grid
-    of step k (a trajectory read from a run file)."""
-    n = traj.n
-    rows = {np.shape(getattr(traj, f))[0] if np.ndim(getattr(traj, f)) else -1
-            for f in MUSCLE_FIELDS}
-    if rows == {n}:
-        return muscle_every(traj.sample_dt)
+def _muscle_rows(traj: Trajectory) -> tuple[int, bool]:
+    """(row step k of the muscle arrays to store, whether to subsample by k): True for arrays
+    at every sample, False for arrays on the grid of k already (a trajectory read back)."""
+    rows = {np.shape(getattr(traj, f))[:1] for f in MUSCLE_FIELDS}
+    if rows == {(traj.n,)}:
+        return muscle_every(traj.sample_dt), True
     k = int((traj.meta or {}).get("muscle_every", 0))
-    if k >= 1 and rows == {len(range(0, n, k))}:
-        return -k
-    raise ValueError(f"muscle arrays have {sorted(rows)} rows; expected {n} (one per sample) "
-                     "or the rows of meta['muscle_every']")
-
-
-def _arm(arrays: Mapping[str, np.ndarray], n: int) -> bool:
-    """Whether q, qd, qdd are the (n, 2) float64 arrays the predictions read."""
-    return all(k in arrays and arrays[k].dtype == np.float64 and arrays[k].shape == (n, 2)
-               for k in ("q", "qd", "qdd"))
-
-
-@np.errstate(invalid="ignore")
-def _quantized(x: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
-    """(round(x 10^d) as int64, _MISSING where not a finite number below 2^53; the values
-    they decode to)."""
-    v = np.rint(x * 10.0 ** d)
-    ints = np.where(np.abs(v) < 2.0 ** 53, v, _MISSING).astype(np.int64)
-    return ints, _dequantized(ints, d)
+    if k >= 1 and rows == {(len(range(0, traj.n, k)),)}:
+        return k, False
+    raise ValueError(f"muscle arrays have {sorted(rows)} rows; expected {traj.n} (one per "
+                     "sample) or the rows of meta['muscle_every']")
 
 
 def _dequantized(ints: np.ndarray, d: int) -> np.ndarray:
     return np.where(ints == _MISSING, np.nan, ints / 10.0 ** d)
 
 
-def _integral_residuals(y: np.ndarray, f: np.ndarray, h: float) -> np.ndarray:
-    with np.errstate(invalid="ignore", over="ignore"):
-        p = np.zeros_like(y)
-        p[1:] = y[:-1] + predict.integral_steps(f, h)[1:]
-    return _ordered(y) - _ordered(np.where(np.isfinite(p), p, 0.0))
+@np.errstate(invalid="ignore", over="ignore")
+def _stored(name: str, a: np.ndarray, arrays: dict, pred: dict, integral: bool, h: float,
+            viewing: bool) -> tuple[dict, np.ndarray, np.ndarray, ChunkConfig]:
+    """(what the column adds to its header entry, the series stored, the values decoded,
+    the pcodec configuration) of array ``name``."""
+    if viewing and name in MUSCLE_DECIMALS and a.dtype == np.float64:
+        d = MUSCLE_DECIMALS[name]
+        v = np.rint(a * 10.0 ** d)
+        ints = np.where(np.abs(v) < 2.0 ** 53, v, _MISSING).astype(np.int64)
+        return {"decimals": d}, ints, _dequantized(ints, d), _CONFIGS[name]
+    if name in pred and pred[name].shape == a.shape:
+        return {"predictor": name}, _ordered(a) - _ordered(pred[name]), a, _CONFIGS["residual"]
+    if name in _INTEGRALS and integral:
+        p = np.zeros_like(a)
+        p[1:] = a[:-1] + predict.integral_steps(arrays[_INTEGRALS[name]], h)[1:]
+        r = _ordered(a) - _ordered(np.where(np.isfinite(p), p, 0.0))
+        return {"predictor": "integral", "of": _INTEGRALS[name]}, r, a, _CONFIGS["residual"]
+    return {}, a, a, _CONFIGS.get(name, _AUTO)
 
 
 def encode_trajectory(traj: Trajectory, index: int = 0, consts: dict | None = None, *,
@@ -129,14 +122,11 @@ def encode_trajectory(traj: Trajectory, index: int = 0, consts: dict | None = No
     """The message of ``traj`` (module docstring). ``consts``: :func:`predict.constants` of
     the model (None: no kinematic predictions). ``muscle_series="viewing"`` stores gamma, act,
     l_ce, f_mtu to :data:`MUSCLE_DECIMALS` (within :data:`VIEW_PRECISION`), not v_ce, l_mtu."""
-    if muscle_series not in MUSCLE_SERIES:
-        raise ValueError(f"muscle_series must be one of {MUSCLE_SERIES}, got "
-                         f"{muscle_series!r}")
-    n, step = traj.n, _muscle_step(traj)
-    every, h = abs(step), float(traj.sample_dt)
+    check_muscle_series(muscle_series)
+    n, h, viewing = traj.n, float(traj.sample_dt), muscle_series == "viewing"
+    every, subsample = _muscle_rows(traj)
     implicit = n == 0 or (h > 0 and np.array_equal(np.asarray(traj.t, np.float64).view(np.int64),
                                                     (np.arange(n) * h).view(np.int64)))
-    viewing = muscle_series == "viewing"
     arrays, scalars, tuples = {}, {}, []
     for f in fields(traj):
         v = getattr(traj, f.name)
@@ -150,34 +140,22 @@ def encode_trajectory(traj: Trajectory, index: int = 0, consts: dict | None = No
             raise TypeError(f"Trajectory.{f.name}: cannot record dtype {v.dtype}")
         elif not ((f.name == "t" and implicit)
                   or (viewing and f.name in MUSCLE_FIELDS and f.name not in MUSCLE_DECIMALS)):
-            a = v[::every] if f.name in MUSCLE_FIELDS and step > 0 else v
+            a = v[::every] if f.name in MUSCLE_FIELDS and subsample else v
             arrays[f.name] = np.ascontiguousarray(a.astype(a.dtype.newbyteorder("<"), copy=False))
-    arm = _arm(arrays, n)
+    # the predictions read q, qd, qdd as (n, 2) float64 arrays; the integrals need a time step
+    arm = all(k in arrays and arrays[k].dtype == np.float64 and arrays[k].shape == (n, 2)
+              for k in ("q", "qd", "qdd"))
     pred = predict.predict(consts, arrays["q"], arrays["qd"], arrays["qdd"]) if (
         consts and arm) else {}
-    integral = dict(_INTEGRALS) if arm and h > 0 else {}
     columns, blobs, crc = [], [], 0
     for name, a in arrays.items():
-        col = {"name": name, "dtype": a.dtype.str, "shape": list(a.shape)}
-        s, config = a, _CONFIGS.get(name, _AUTO)
-        if viewing and name in MUSCLE_DECIMALS and a.dtype == np.float64:
-            col["decimals"] = MUSCLE_DECIMALS[name]
-            s, a = _quantized(a, col["decimals"])
-        elif name in pred and pred[name].shape == a.shape:
-            col["predictor"], config = name, _CONFIGS["residual"]
-            s = _ordered(a) - _ordered(pred[name])
-        elif name in integral:
-            col.update(predictor="integral", of=integral[name])
-            s, config = _integral_residuals(a, arrays[integral[name]], h), _CONFIGS["residual"]
+        how, s, a, config = _stored(name, a, arrays, pred, arm and h > 0, h, viewing)
         crc = zlib.crc32(np.ascontiguousarray(a), crc)
-        if name in TIME_SERIES and a.dtype == np.float64 and a.ndim >= 1:
-            blob = pco.simple_compress(np.ascontiguousarray(s.reshape(len(a), -1).T).ravel()
-                                       if a.size else s.ravel(), config)
-            col["codec"] = "pcodec"
-        else:
-            blob, col["codec"] = a.tobytes(), "raw"
-        col["sizes"] = [len(blob)]
-        columns.append(col)
+        series = name in TIME_SERIES and a.dtype == np.float64 and a.ndim >= 1
+        blob = pco.simple_compress(np.ascontiguousarray(s.reshape(len(a), -1).T).ravel()
+                                   if a.size else s.ravel(), config) if series else a.tobytes()
+        columns.append({"name": name, "dtype": a.dtype.str, "shape": list(a.shape), **how,
+                        "codec": "pcodec" if series else "raw", "sizes": [len(blob)]})
         blobs.append(blob)
     header = {"version": VERSION, "index": int(index), "n": n,
               "time": "implicit" if implicit else "column", "muscle_every": every,
@@ -196,39 +174,31 @@ def trajectory_header(data: bytes) -> tuple[dict, int]:
         raise ValueError("not an arm26 trajectory message")
     (size,) = struct.unpack_from("<I", data, 8)
     header = json.loads(data[12:12 + size])
-    if header.get("version") not in READ_VERSIONS:
+    if header.get("version") != VERSION:
         raise ValueError(f"trajectory message version {header.get('version')!r}, this "
-                         f"reader decodes versions {READ_VERSIONS}")
+                         f"reader decodes version {VERSION}")
     return header, 12 + size
 
 
 def decode_trajectory(data: bytes) -> Trajectory:
     """The Trajectory of a message: the arrays as stored (the muscle arrays at their 100 Hz
-    rows; NaN where not stored: v_ce and l_mtu of a "viewing" message, every muscle array of
-    a version-4 "viewing" message, which the run file's reader fills in)."""
+    rows; NaN where not stored: v_ce and l_mtu of a "viewing" message)."""
     header, pos = trajectory_header(data)
-    n, rows, cols = int(header["n"]), int(header["muscle_rows"]), header["columns"]
-    f = dict(header["fields"])
-    h = float(_unplain(f.get("sample_dt")))
+    n, cols, f = int(header["n"]), header["columns"], dict(header["fields"])
     arrays: dict[str, np.ndarray] = {}
     for col in cols:
-        shape, dtype = tuple(col["shape"]), np.dtype(col["dtype"])
-        parts = []
-        for size in col["sizes"]:
-            parts.append(data[pos:pos + size])
-            pos += size
+        shape, dtype, (size,) = tuple(col["shape"]), np.dtype(col["dtype"]), col["sizes"]
+        blob, pos = data[pos:pos + size], pos + size
         if col["codec"] == "raw":
-            a = np.frombuffer(parts[0], dtype=dtype).reshape(shape).copy()
-        else:            # the series one after the other, in one or (version 4) k blobs
-            ints = "predictor" in col or "decimals" in col
-            values = [np.zeros(0, np.int64 if ints else dtype) if s is None else s
-                      for s in map(pco.simple_decompress, parts)]
-            k = int(np.prod(shape[1:]))
-            a = np.concatenate(values).reshape(k, shape[0]).T.reshape(shape).copy()
-        if "decimals" in col:
-            a = _dequantized(a, col["decimals"])
-        arrays[col["name"]] = a
-    for col in reversed(cols):                # qd (from qdd) before q (from qd)
+            a = np.frombuffer(blob, dtype=dtype).reshape(shape).copy()
+        else:                                        # the series one after the other
+            s = pco.simple_decompress(blob)
+            s = np.zeros(0, np.int64 if {"predictor", "decimals"} & set(col) else dtype) \
+                if s is None else s
+            a = s.reshape(int(np.prod(shape[1:])), shape[0]).T.reshape(shape).copy()
+        arrays[col["name"]] = _dequantized(a, col["decimals"]) if "decimals" in col else a
+    h = float(_unplain(f.get("sample_dt")))
+    for col in reversed(cols):                       # qd (from qdd) before q (from qd)
         if col.get("predictor") == "integral":
             steps = predict.integral_steps(arrays[col["of"]], h)
             arrays[col["name"]] = _integrate(arrays[col["name"]], steps)
@@ -252,7 +222,7 @@ def decode_trajectory(data: bytes) -> Trajectory:
         f[key] = _unplain(f.get(key))
     if "t" not in arrays:
         arrays["t"] = np.arange(n) * float(f["sample_dt"])
-    nm = len(f["muscle_names"])
     for name in MUSCLE_FIELDS:
-        arrays.setdefault(name, np.full((rows, nm), np.nan))
+        arrays.setdefault(name, np.full((header["muscle_rows"], len(f["muscle_names"])),
+                                        np.nan))
     return Trajectory(**arrays, **f)

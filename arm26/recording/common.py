@@ -1,5 +1,5 @@
 """What every module of the recording package shares: the format's names and constants, the
-error type, and the JSON conventions of the JSON channels."""
+error type, and the JSON conventions of the metadata and the JSON channels."""
 
 from __future__ import annotations
 
@@ -18,8 +18,6 @@ from ..trajectory import Trajectory
 
 #: Format identifier stored in the metadata; bump on an incompatible change.
 FORMAT = "arm26.run/5"
-#: Formats read_run reads (format 4: the muscle arrays of a "viewing" file in /arm26/state).
-READABLE = ("arm26.run/4", FORMAT)
 TOPIC_RUN = "/arm26/run"
 TOPIC_EPISODE = "/arm26/episode"
 TOPIC_TRAJECTORY = "/arm26/trajectory"
@@ -52,13 +50,16 @@ MUSCLE_DECIMALS = {"gamma": 5, "act": 5, "l_ce": 5, "f_mtu": 1}
 VIEW_PRECISION: dict[str, float | None] = {
     f: (0.5 * 10.0 ** -MUSCLE_DECIMALS[f] if f in MUSCLE_DECIMALS else None)
     for f in MUSCLE_FIELDS}
-#: Decimals of the viewing channels' numbers, near what a plot or the 3D view shows.
-DECIMALS = {"episode": 0, "t": 3, "q": 4, "qd": 2, "tau": 2, "pos": 4, "speed": 5, "u": 6,
-            "gamma": 3, "act": 3, "l_ce": 4, "f_mtu": 0, "time": 0, "trans": 5, "rot": 4}
 
 
 class RecordingError(ValueError):
     """A run file that is not MCAP, is corrupted, or is not an arm26 run file."""
+
+
+def check_muscle_series(muscle_series: str) -> None:
+    if muscle_series not in MUSCLE_SERIES:
+        raise ValueError(f"muscle_series must be one of {MUSCLE_SERIES}, got "
+                         f"{muscle_series!r}")
 
 
 def muscle_every(sample_dt: float) -> int:
@@ -82,17 +83,13 @@ _NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 def _plain(obj: Any, strings: bool = True) -> Any:
     """``obj`` as plain JSON types (numpy scalars and arrays, tuples, paths converted); with
     ``strings`` non-finite floats become "NaN"/"Infinity"/"-Infinity"."""
-    if isinstance(obj, bool | np.bool_):
-        return bool(obj)
     if isinstance(obj, float | np.floating):
         x = float(obj)
-        if math.isfinite(x) or not strings:
-            return x
-        return "NaN" if math.isnan(x) else ("Infinity" if x > 0 else "-Infinity")
-    if isinstance(obj, int | np.integer):
-        return int(obj)
-    if obj is None or isinstance(obj, str):
+        return x if math.isfinite(x) or not strings else json.dumps(x)
+    if obj is None or isinstance(obj, str | bool | int):
         return obj
+    if isinstance(obj, np.generic):                 # numpy bool and integer scalars
+        return obj.item()
     if isinstance(obj, np.ndarray | list | tuple):
         return [_plain(x, strings) for x in obj]
     if isinstance(obj, Mapping):
@@ -119,33 +116,31 @@ def _dumps(obj: Any) -> str:
     return json.dumps(_plain(obj), separators=(",", ":"), allow_nan=False)
 
 
+_KINDS = {"number": (int, float), "integer": (int,), "string": (str,), "boolean": (bool,)}
+
+
 def _fits(v: Any, schema: dict | None) -> bool:
     """Whether a JavaScript viewer holds v exactly (no null, finite floats, integers within
     2^53) and v is what the typed schema field, if any, describes."""
     t = (schema or {}).get("type")
     if isinstance(v, list):
         return t in (None, "array") and all(_fits(x, (schema or {}).get("items")) for x in v)
-    if v is None or isinstance(v, float) and not math.isfinite(v):
+    if v is None or isinstance(v, float) and not math.isfinite(v) or (
+            isinstance(v, int) and abs(v) > 2 ** 53):
         return False
-    if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 2 ** 53:
-        return False
-    kinds = {"number": (int, float), "integer": (int,), "string": (str,), "boolean": (bool,),
-             "array": ()}
-    return t is None or (isinstance(v, kinds.get(t, object))
-                         and (t not in ("number", "integer") or not isinstance(v, bool)))
+    return t is None or isinstance(v, _KINDS.get(t, ())) and isinstance(v, bool) == (
+        t == "boolean")
 
 
-def _split(obj: Mapping, path: str, out: list[str], props: dict) -> dict:
+def _split(obj: dict, path: str, out: list[str], props: dict) -> dict:
+    """``obj`` without the values :func:`_fits` refuses, which go to ``out``."""
     clean = {}
     for k, v in obj.items():
-        k, field = str(k), props.get(str(k))
+        field = props.get(k) or {}
         at = f"{path}/{k.replace('~', '~0').replace('/', '~1')}"       # a JSON pointer
-        if isinstance(v, Mapping) and (field or {}).get("type", "object") == "object":
-            clean[k] = _split(v, at, out, (field or {}).get("properties", {}))
-            continue
-        if not isinstance(v, str | float | bool | int | type(None)):
-            v = _plain(v, strings=False)
-        if _fits(v, field):
+        if isinstance(v, dict) and field.get("type", "object") == "object":
+            clean[k] = _split(v, at, out, field.get("properties", {}))
+        elif _fits(v, field):
             clean[k] = v
         else:
             out.append(f"{at} {json.dumps(v, separators=(',', ':'))}")
@@ -159,7 +154,7 @@ def message_json(obj: Mapping, schema: dict | None = None) -> bytes:
     left out of its object and listed in ``"literals"`` as ``"<JSON pointer> <Python JSON
     text>"``; :func:`message_value` restores them."""
     extra: list[str] = []
-    clean = _split(obj, "", extra, (schema or {}).get("properties", {}))
+    clean = _split(_plain(obj, strings=False), "", extra, (schema or {}).get("properties", {}))
     if extra:
         clean["literals"] = extra
     return json.dumps(clean, separators=(",", ":"), allow_nan=False).encode()

@@ -39,13 +39,12 @@ class LiveSink:
                     topic, message_encoding=message_encoding, context=self._context,
                     schema=self._fox.Schema(name=name, encoding=encoding,
                                             data=schema_bytes(schema)))
-        self.log([("/arm26/run", [0], [run_message])])
+        self.log([("/arm26/run", 0, run_message)])
 
-    def log(self, messages: Iterable[tuple[str, list[int], list]]) -> None:
-        """Send (topic, log times, payloads: bytes or uint8 rows) groups."""
-        for topic, times, payloads in messages:
-            for t, data in zip(times, payloads, strict=True):
-                self._channels[topic].log(bytes(data), log_time=int(t))
+    def log(self, messages: Iterable[tuple[str, int, bytes]]) -> None:
+        """Send (topic, log time, data) messages."""
+        for topic, t, data in messages:
+            self._channels[topic].log(data, log_time=t)
 
 
 def enable(host: str = "127.0.0.1", port: int = 8765) -> LiveSink:

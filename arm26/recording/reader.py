@@ -21,24 +21,22 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Chunk, Metadata
-from mcap.stream_reader import get_chunk_data_stream
+from mcap.records import Attachment, Channel, Chunk, Message, Metadata
+from mcap.stream_reader import breakup_chunk
 
 from ..model import ArmModel, load_model_from_string
 from ..trajectory import Trajectory
-from .codec import decode_trajectory, trajectory_header
+from .codec import decode_trajectory
 from .common import (
+    FORMAT,
     MODEL_ATTACHMENT,
-    READABLE,
     TOPIC_EPISODE,
     TOPIC_RUN,
-    TOPIC_STATE,
     TOPIC_TRAJECTORY,
     RecordingError,
     _unplain,
@@ -53,67 +51,37 @@ _ERRORS = (McapError, ValueError, KeyError, TypeError, IndexError, struct.error,
 
 
 @dataclass
-class _Chunk:
-    offset: int                          # of the chunk record
-    channels: set[int]                   # channel ids of its message indexes (may be empty)
-
-
-@dataclass
-class _Episode:
-    summary_chunk: _Chunk
-    log_time: int
-    data: list[_Chunk] = field(default_factory=list)    # trajectory, viewing
-
-
-@dataclass
 class _Index:
     channels: dict[int, Channel] = field(default_factory=dict)
     metadata: list[Metadata] = field(default_factory=list)
     attachments: dict[str, bytes] = field(default_factory=dict)
-    chunks: list[_Chunk] = field(default_factory=list)
+    #: (offset of the chunk record, channel ids of its message indexes: may be empty)
+    chunks: list[tuple[int, set[int]]] = field(default_factory=list)
     complete: bool = False
     note: str = ""                       # why the file is not complete
 
 
-def _chunk_messages(f, chunk: _Chunk, channels: dict | None = None
-                    ) -> list[tuple[int, int, bytes]]:
-    """(channel id, log time, data) of a chunk's messages (its Channel records into
-    ``channels``): the chunk record's lengths checked against each other (mcap's parser
-    accepts a records length beyond the record, and zstd ignores what follows a frame), mcap's
-    decompression and CRC check, then a plain walk of the records (mcap's ``breakup_chunk``
-    builds a Message object field by field, ~10 ms per viewing chunk)."""
-    f.seek(chunk.offset)
+def _chunk_records(f, offset: int) -> list:
+    """The Channel and Message records of the chunk at ``offset``, by mcap's parser, CRC
+    checked; the record's lengths must agree (mcap's parser does not check them, and zstd
+    ignores what follows a frame)."""
+    f.seek(offset)
     op, length = struct.unpack("<BQ", f.read(9))
-    body = f.read(length) if op == Opcode.CHUNK and length < 1 << 40 else b""
-    rec = Chunk.read(ReadDataStream(io.BytesIO(body))) if len(body) == length else None
-    at = 32 + len(rec.compression.encode()) if rec else 0
-    if rec is None or struct.unpack_from("<Q", body, at)[0] != length - at - 8:
-        raise McapError(f"damaged chunk record at byte {chunk.offset}")
-    stream, size = get_chunk_data_stream(rec, validate_crc=True)
-    data = stream.read(size)
-    out, pos = [], 0
-    while pos < size:
-        op, length = struct.unpack_from("<BQ", data, pos)
-        if op == Opcode.MESSAGE:
-            channel, _, log_time = struct.unpack_from("<HIQ", data, pos + 9)
-            out.append((channel, log_time, data[pos + 31:pos + 9 + length]))
-        elif op == Opcode.CHANNEL and channels is not None:
-            c = Channel.read(ReadDataStream(io.BytesIO(data[pos + 9:pos + 9 + length])))
-            channels[c.id] = c
-        pos += 9 + length
-    if pos != size:
-        raise McapError("chunk records overrun the chunk")
-    return out
+    stream = ReadDataStream(io.BytesIO(f.read(length) if op == Opcode.CHUNK and
+                                       length < 1 << 40 else b""))
+    chunk = Chunk.read(stream)
+    if stream.count != length or not chunk.uncompressed_crc:
+        raise McapError(f"damaged chunk record at byte {offset}")
+    return breakup_chunk(chunk, validate_crc=True)
 
 
 def _from_summary(f, size: int) -> _Index | None:
     """The index of a closed file with an intact summary section, else None."""
     if size < 8 + 9 + 20 + 8:
         return None
-    f.seek(size - 8 - 20)
-    summary_start, _, crc = struct.unpack("<QQI", f.read(20))
     f.seek(size - 8 - 29)
-    if f.read(1) != bytes([Opcode.FOOTER]) or not 8 <= summary_start < size:
+    op, _, summary_start, _, crc = struct.unpack("<BQQQI", f.read(29))
+    if op != Opcode.FOOTER or not 8 <= summary_start < size:
         return None
     f.seek(summary_start)
     if crc and zlib.crc32(f.read(size - 12 - summary_start)) != crc:
@@ -121,20 +89,18 @@ def _from_summary(f, size: int) -> _Index | None:
     f.seek(0)
     reader = SeekingReader(f)
     summary = reader.get_summary()
-    if summary is None:
-        return None
-    return _Index(channels=dict(summary.channels), metadata=list(reader.iter_metadata()),
-                  attachments={a.name: a.data for a in reader.iter_attachments()},
-                  chunks=[_Chunk(c.chunk_start_offset, set(c.message_index_offsets))
-                          for c in summary.chunk_indexes], complete=True)
+    return summary and _Index(
+        dict(summary.channels), list(reader.iter_metadata()),
+        {a.name: a.data for a in reader.iter_attachments()},
+        [(c.chunk_start_offset, set(c.message_index_offsets)) for c in summary.chunk_indexes],
+        complete=True)
 
 
 def _scan(f, size: int) -> _Index:
     """Index a file by walking its records, up to the first one cut short."""
-    idx = _Index()
-    pos = 8
-    f.seek(pos)
+    idx, pos = _Index(), 8
     while True:
+        f.seek(pos)
         head = f.read(9)
         if len(head) < 9:
             if pos < size:
@@ -145,24 +111,29 @@ def _scan(f, size: int) -> _Index:
             idx.note = f"cut short in a record at byte {pos} ({size - pos} of {9 + length} bytes)"
             break
         if op == Opcode.CHUNK:
-            idx.chunks.append(_Chunk(pos, set()))
+            idx.chunks.append((pos, set()))
         elif op == Opcode.MESSAGE_INDEX and idx.chunks:
-            idx.chunks[-1].channels.add(struct.unpack("<H", f.read(2))[0])
-        elif op == Opcode.METADATA:
-            idx.metadata.append(Metadata.read(ReadDataStream(io.BytesIO(f.read(length)))))
-        elif op == Opcode.ATTACHMENT:
-            rec = Attachment.read(ReadDataStream(io.BytesIO(f.read(length))))
-            idx.attachments[rec.name] = rec.data
+            idx.chunks[-1][1].add(struct.unpack("<H", f.read(2))[0])
+        elif op in (Opcode.METADATA, Opcode.ATTACHMENT):
+            rec = (Metadata if op == Opcode.METADATA else Attachment).read(
+                ReadDataStream(io.BytesIO(f.read(length))))
+            if op == Opcode.METADATA:
+                idx.metadata.append(rec)
+            else:
+                idx.attachments[rec.name] = rec.data
         elif op in (Opcode.DATA_END, Opcode.FOOTER):
             idx.note = "its summary section is damaged"
             break
         elif op not in (Opcode.HEADER, Opcode.SCHEMA, Opcode.CHANNEL):
             raise McapError(f"unexpected record (opcode {op:#x}) at byte {pos}")
         pos += 9 + length
-        f.seek(pos)
-    for chunk in idx.chunks:                    # channels are in the first chunk(s)
-        if not idx.channels or not chunk.channels:
-            chunk.channels.update(c for c, _, _ in _chunk_messages(f, chunk, idx.channels))
+    for offset, ids in idx.chunks:          # channels are in the first chunk(s)
+        if not idx.channels or not ids:
+            for r in _chunk_records(f, offset):
+                if isinstance(r, Channel):
+                    idx.channels[r.id] = r
+                elif isinstance(r, Message):
+                    ids.add(r.channel_id)
     return idx
 
 
@@ -194,26 +165,22 @@ class Run:
     """
 
     def __init__(self, path: Path, index: _Index):
-        self.path, self._index = path, index
-        meta: dict[str, dict[str, str]] = {}
-        self.resumes: list[dict[str, str]] = []
-        for m in index.metadata:
-            if m.name == "arm26.resume":
-                self.resumes.append(dict(m.metadata))
-            else:
-                meta[m.name] = dict(m.metadata)
-        self.metadata = meta
+        self.path, self._index, self.complete = path, index, index.complete
+        self.metadata = meta = {m.name: dict(m.metadata) for m in index.metadata
+                                if m.name != "arm26.resume"}
+        self.resumes = [dict(m.metadata) for m in index.metadata if m.name == "arm26.resume"]
         if "arm26.config" not in meta:
             raise RecordingError(f"{path}: no arm26 run configuration (arm26.config metadata) "
                                  "found: not an arm26 run file, or cut short inside its "
                                  "header")
         self.format = meta["arm26.config"].get("format", "")
-        if self.format not in READABLE:
+        if self.format != FORMAT:
             raise RecordingError(
                 f"{path}: file format {self.format or 'unknown'!r}; this version of arm26 "
-                f"reads {' and '.join(READABLE)} only. Re-run the experiment to record it "
-                "again, or read the file with the arm26 release that wrote it (format "
-                "arm26.run/3: the recorder kept in tools/recording_v3_baseline.py)")
+                f"reads {FORMAT} only. Re-run the experiment to record it again, or read the "
+                "file with the arm26 release that wrote it (format arm26.run/4: arm26 up to "
+                "git commit 16f6213; arm26.run/3: the recorder kept in "
+                "tools/recording_v3_baseline.py)")
         try:
             self.config: dict = _unplain(json.loads(meta["arm26.config"]["config"]))
         except (KeyError, ValueError) as exc:
@@ -231,50 +198,47 @@ class Run:
                                  "recorded SHA-256")
         self.model_xml = xml.decode()
         self._model: ArmModel | None = None
-        self._refs: list[_Episode] = []
         self.episodes: list[dict] = []
+        #: per episode, its chunks (offset, channel ids): trajectory, viewing, summary
+        self._chunks: list[list[tuple[int, set[int]]]] = []
         self._read_summaries()
-        self.complete = index.complete
 
-    def _topic(self, cid: int) -> str | None:
-        c = self._index.channels.get(cid)
-        return c.topic if c else None
+    def _messages(self, f, offset: int) -> list[tuple[str, int, bytes]]:
+        """(topic, log time, data) of the messages of the chunk at ``offset``."""
+        channels = self._index.channels
+        return [(channels[r.channel_id].topic, r.log_time, r.data)
+                for r in _chunk_records(f, offset) if isinstance(r, Message)]
 
     def _read_summaries(self) -> None:
-        """The summary of every episode whose summary chunk is in the file."""
-        pending: list[_Chunk] = []
+        """The summary of every episode whose summary chunk is in the file; the /arm26/run
+        message against the metadata (which has no CRC in MCAP; the chunk has)."""
+        pending: list[tuple[int, set[int]]] = []
         with open(self.path, "rb") as f:
             for chunk in self._index.chunks:
-                topics = {self._topic(c) for c in chunk.channels}
-                if topics == {TOPIC_RUN}:
-                    self._check_config(f, chunk)
-                    continue
-                if TOPIC_EPISODE not in topics:
+                topics = self._topics(chunk)
+                if TOPIC_EPISODE not in topics and topics != {TOPIC_RUN}:
                     pending.append(chunk)
                     continue
-                k = len(self.episodes)
+                what = "damaged /arm26/run message" if TOPIC_RUN in topics else \
+                    f"episode {len(self)}: damaged summary"
                 try:
-                    _, log_time, data = _chunk_messages(f, chunk)[0]
-                    summary = message_value(data)
-                    if summary.get("index") != k:
-                        raise ValueError(f"summary of episode {summary.get('index')!r}")
+                    value = message_value(self._messages(f, chunk[0])[0][2])
+                    if TOPIC_EPISODE in topics and value.get("index") != len(self):
+                        raise ValueError(f"summary of episode {value.get('index')!r}")
                 except _ERRORS as exc:
-                    raise RecordingError(f"{self.path}: episode {k}: damaged summary "
-                                         f"({exc or 'no message'})") from None
-                self.episodes.append(summary)
-                self._refs.append(_Episode(chunk, log_time, pending))
-                pending = []
+                    raise RecordingError(f"{self.path}: {what} ({exc or 'no message'})"
+                                         ) from None
+                if TOPIC_EPISODE in topics:
+                    self.episodes.append(value)
+                    self._chunks.append([*pending, chunk])
+                    pending = []
+                elif value.get("config_json") != self.metadata["arm26.config"]["config"]:
+                    raise RecordingError(f"{self.path}: corrupted: the arm26.config metadata "
+                                         "differs from the configuration in /arm26/run")
         self._tail = len(pending)
 
-    def _check_config(self, f, chunk: _Chunk) -> None:
-        """The metadata (no CRC in MCAP) against /arm26/run (in a chunk with its CRC)."""
-        try:
-            run = message_value(_chunk_messages(f, chunk)[0][2])
-        except _ERRORS as exc:
-            raise RecordingError(f"{self.path}: damaged /arm26/run message ({exc})") from None
-        if run.get("config_json") != self.metadata["arm26.config"]["config"]:
-            raise RecordingError(f"{self.path}: corrupted: the arm26.config metadata differs "
-                                 "from the configuration in /arm26/run")
+    def _topics(self, chunk: tuple[int, set[int]]) -> set[str]:
+        return {self._index.channels[c].topic for c in chunk[1] if c in self._index.channels}
 
     def __len__(self) -> int:
         return len(self.episodes)
@@ -308,18 +272,19 @@ class Run:
             raise RecordingError(f"{self.path}: {len(damaged)} damaged episode(s): "
                                  + "; ".join(damaged))
 
-    def messages(self, i: int) -> list[tuple[str, int, bytes]]:
-        """(topic, log time, data) of every message of episode ``i``, in file order: the
-        trajectory and viewing chunks, then the summary."""
-        ref = self._refs[i]
-        out = []
+    def chunks(self, i: int, topic: str | None = None) -> list[list[tuple[str, int, bytes]]]:
+        """Per chunk of episode ``i`` (the trajectory, the viewing channels, the summary; only
+        those holding ``topic`` if given), (topic, log time, data) of its messages."""
+        n = len(self)
+        if not -n <= i < n:
+            raise IndexError(f"{self.path}: episode {i} out of range (0..{n - 1})")
+        i %= n
         try:
             with open(self.path, "rb") as f:
-                for chunk in [*ref.data, ref.summary_chunk]:
-                    out += [(self._topic(c), t, d) for c, t, d in _chunk_messages(f, chunk)]
+                return [self._messages(f, chunk[0]) for chunk in self._chunks[i]
+                        if topic is None or topic in self._topics(chunk)]
         except _ERRORS as exc:
             raise RecordingError(f"{self.path}: episode {i}: damaged ({exc})") from None
-        return out
 
     def trajectory(self, i: int, full: bool = False, *,
                    tolerance: float = VERIFY_TOLERANCE) -> Trajectory:
@@ -332,7 +297,15 @@ class Run:
         ``full=True``: re-simulated from the embedded MJCF and checked against every stored
         array (RecordingError beyond ``tolerance``): every array at every sample.
         """
-        traj = self._stored_trajectory(i)
+        data = [d for c in self.chunks(i, TOPIC_TRAJECTORY) for topic, _, d in c
+                if topic == TOPIC_TRAJECTORY]
+        try:
+            if len(data) != 1:
+                raise ValueError(f"{len(data)} trajectory messages")
+            traj = decode_trajectory(data[0])
+        except _ERRORS as exc:
+            raise RecordingError(f"{self.path}: episode {i % len(self)}: damaged trajectory "
+                                 f"({exc})") from None
         if not full:
             return traj
         fresh = resimulate(self.model(), traj)
@@ -343,41 +316,6 @@ class Run:
                                  f"{tolerance:g}{precision_note(traj)}): different "
                                  "simulator, settings or a damaged recording")
         return fresh
-
-    def _stored_trajectory(self, i: int) -> Trajectory:
-        n = len(self)
-        if not -n <= i < n:
-            raise IndexError(f"{self.path}: episode {i} out of range (0..{n - 1})")
-        i %= n
-        msgs = self.messages(i)
-        data = [d for topic, _, d in msgs if topic == TOPIC_TRAJECTORY]
-        try:
-            if len(data) != 1:
-                raise ValueError(f"{len(data)} trajectory messages")
-            traj = decode_trajectory(data[0])
-            header = trajectory_header(data[0])[0]
-            if header["version"] == 4 and header["muscles"] == "viewing":
-                t0 = self._refs[i].log_time
-                _fill_muscles(traj, [(t - t0, d) for topic, t, d in msgs if topic == TOPIC_STATE])
-        except _ERRORS as exc:
-            raise RecordingError(f"{self.path}: episode {i}: damaged trajectory ({exc})"
-                                 ) from None
-        return traj
-
-
-def _fill_muscles(traj: Trajectory, state: list[tuple[int, bytes]]) -> None:
-    """The muscle arrays of a format-4 "viewing" trajectory from its 100 Hz /arm26/state
-    messages (time since the episode's start [ns], JSON)."""
-    k = int(traj.meta["muscle_every"])
-    rows = traj.act.shape[0]
-    pos = np.array([t for t, _ in state], dtype=np.float64) / (float(traj.sample_dt) * 1e9 * k)
-    r = np.rint(pos).astype(np.int64)
-    keep = np.flatnonzero((np.abs(pos - r) < 1e-6) & (r >= 0) & (r < rows))
-    values = json.loads(b"[" + b",".join(state[j][1] for j in keep) + b"]")
-    for name, precision in traj.meta["muscle_precision"].items():
-        if precision is not None and values:
-            block = np.array([[v[name][m] for m in traj.muscle_names] for v in values])
-            getattr(traj, name)[r[keep]] = block
 
 
 def read_run(path: str | Path, *, validate: bool = False) -> Run:

@@ -18,6 +18,16 @@ from collections.abc import Sequence
 from functools import cache
 from pathlib import Path
 
+from .common import (
+    TOPIC_EPISODE,
+    TOPIC_RUN,
+    TOPIC_SCENE,
+    TOPIC_STATE,
+    TOPIC_TF,
+    TOPIC_TRAJECTORY,
+    TRAJECTORY_ENCODING,
+)
+
 _DRAFT = "https://json-schema.org/draft/2020-12/schema"
 _LITERALS = ("string[]", "values left out for JavaScript viewers, each '<JSON pointer> <JSON "
                          "text>': non-finite floats, integers beyond 2^53 (the reader restores "
@@ -182,3 +192,19 @@ TRAJECTORY_HEADER_SCHEMA = _top(
 def schema_bytes(schema: dict) -> bytes:
     """A schema as the compact UTF-8 JSON stored in the MCAP schema record."""
     return json.dumps(schema, separators=(",", ":")).encode()
+
+
+def channels(model) -> dict[str, tuple[str, str, dict, str]]:
+    """topic -> (schema name, schema encoding, schema, message encoding) of a run file."""
+    state = state_schema(model.joint_names, model.muscle_names)
+    return {
+        TOPIC_RUN: ("arm26.Run", "jsonschema", RUN_SCHEMA, "json"),
+        TOPIC_EPISODE: ("arm26.EpisodeSummary", "jsonschema", EPISODE_SCHEMA, "json"),
+        TOPIC_SCENE: ("foxglove.SceneUpdate", "jsonschema",
+                      foxglove_schema("SceneUpdate"), "json"),
+        TOPIC_STATE: ("arm26.State", "jsonschema", state, "json"),
+        TOPIC_TF: ("foxglove.FrameTransforms", "jsonschema",
+                   foxglove_schema("FrameTransforms"), "json"),
+        TOPIC_TRAJECTORY: ("arm26.TrajectoryColumns", TRAJECTORY_ENCODING,
+                           TRAJECTORY_HEADER_SCHEMA, TRAJECTORY_ENCODING),
+    }

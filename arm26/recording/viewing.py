@@ -2,7 +2,7 @@
 ``foxglove.FrameTransforms``) and ``/arm26/scene`` (once, ``foxglove.SceneUpdate``).
 
 They are for looking at a run, so they hold nothing the trajectory message does not: their
-numbers are rounded to fixed decimals (common.DECIMALS) at rates a plot or the 3D view needs.
+numbers are rounded to fixed decimals (:data:`DECIMALS`) at rates a plot or the 3D view needs.
 Their ~400 messages per episode are rendered for all rows at once (:class:`JsonRows`): each
 number is a right-aligned field of one width per episode, so every message of an episode has
 the same length and zstd finds the repeated text at one offset.
@@ -17,11 +17,15 @@ import numpy as np
 
 from ..model import ArmModel
 from ..trajectory import Trajectory
-from .common import DECIMALS, TF_EVERY, VIEW_RATE
+from .common import TF_EVERY, TOPIC_SCENE, TOPIC_STATE, TOPIC_TF, VIEW_RATE
 
-_POW = 10 ** np.arange(18, dtype=np.int64)
+#: Decimals of the viewing channels' numbers, near what a plot or the 3D view shows.
+DECIMALS = {"episode": 0, "t": 3, "q": 4, "qd": 2, "tau": 2, "pos": 4, "speed": 5, "u": 6,
+            "gamma": 3, "act": 3, "l_ce": 4, "f_mtu": 0, "time": 0, "trans": 5, "rot": 4}
 #: Largest |value| * 10^decimals rendered (int64 digit arithmetic); rows beyond are left out.
 _LIMIT = 1e15
+_POW = 10 ** np.arange(18, dtype=np.int64)
+_SLOT = "\0slot"
 
 
 class JsonRows:
@@ -30,55 +34,50 @@ class JsonRows:
     rows, in the order they appear in ``spec``."""
 
     def __init__(self, spec):
-        parts: list = [""]
+        decs = []
 
-        def walk(v) -> None:
+        def walk(v):
             if isinstance(v, dict | list):
-                items = v.items() if isinstance(v, dict) else ((None, x) for x in v)
-                parts[-1] += "{" if isinstance(v, dict) else "["
-                for i, (key, x) in enumerate(items):
-                    parts[-1] += ("," if i else "") + ("" if key is None else
-                                                       json.dumps(key) + ":")
-                    walk(x)
-                parts[-1] += "}" if isinstance(v, dict) else "]"
-            elif isinstance(v, int) and not isinstance(v, bool):
-                parts.extend([v, ""])
-            else:
-                parts[-1] += json.dumps(v)
+                return {k: walk(x) for k, x in v.items()} if isinstance(v, dict) else [
+                    walk(x) for x in v]
+            if isinstance(v, int) and not isinstance(v, bool):
+                decs.append(v)
+                return _SLOT
+            return v
 
-        walk(spec)
-        self.lits = [p.encode() for p in parts[0::2]]
-        self.decs = np.array(parts[1::2], dtype=np.int64)
+        text = json.dumps(walk(spec), separators=(",", ":"))
+        self.lits = [part.encode() for part in text.split(json.dumps(_SLOT))]
+        self.decs = np.array(decs, dtype=np.int64)
 
     def finite_rows(self, X: np.ndarray) -> np.ndarray:
         with np.errstate(invalid="ignore", over="ignore"):
             return np.all(np.abs(X * 10.0 ** self.decs) < _LIMIT, axis=1)
 
-    def render(self, X: np.ndarray) -> np.ndarray:
-        """The JSON texts of the rows of X (n, slots), as the rows of an (n, length) uint8
-        array (one length for all); X must pass :meth:`finite_rows`."""
-        n = X.shape[0]
-        if n == 0:
-            return np.zeros((0, 0), dtype=np.uint8)
+    def render(self, X: np.ndarray) -> list[bytes]:
+        """The JSON texts of the rows of X (n, slots), all of one length (the leading spaces
+        of a number are JSON whitespace); X must pass :meth:`finite_rows`."""
+        if not len(X):
+            return []
         V = np.rint(X * 10.0 ** self.decs).astype(np.int64)
-        top = np.abs(V).max(axis=0)
-        digits = np.maximum(np.searchsorted(_POW, top, side="right"), self.decs + 1)
+        digits = np.maximum(np.searchsorted(_POW, np.abs(V).max(axis=0), side="right"),
+                            self.decs + 1)
         width = digits + (self.decs > 0) + (V < 0).any(axis=0)   # digits, '.', '-'
-        template, pos, length = [], [], 0
+        template, ends, length = [], [], 0
         for text, w in zip(self.lits, width.tolist(), strict=False):
             template += [text, b" " * w]
-            pos.append(length + len(text))
             length += len(text) + w
+            ends.append(length)
         template.append(self.lits[-1])
-        out = np.empty((n, length + len(self.lits[-1])), dtype=np.uint8)
+        out = np.empty((len(X), length + len(self.lits[-1])), dtype=np.uint8)
         out[:] = np.frombuffer(b"".join(template), dtype=np.uint8)
-        _fill(out, V, np.array(pos, dtype=np.int64) + width, self.decs)
-        return out
+        _fill(out, V, np.array(ends, dtype=np.int64), self.decs)
+        return [row.tobytes() for row in out]
 
 
 @numba.njit(cache=True)
 def _fill(out, V, ends, decs) -> None:  # pragma: no cover (compiled)
-    """Write V[i, j] / 10^decs[j] right-aligned, ending before out[i, ends[j]]."""
+    """Write V[i, j] / 10^decs[j] right-aligned, ending before out[i, ends[j]] (numpy alone
+    took 5 ms per episode, Python's formatting 6 ms)."""
     for i in range(V.shape[0]):
         for j in range(V.shape[1]):
             v, e, d = V[i, j], ends[j], decs[j]
@@ -121,7 +120,7 @@ class Viewer:
     def __init__(self, model: ArmModel):
         import mujoco
 
-        m = model.mj_model
+        m = self.m = model.mj_model
         self.model = model
 
         def named(names, key: str) -> dict:
@@ -133,12 +132,14 @@ class Viewer:
             "hand": {"x": DECIMALS["pos"], "z": DECIMALS["pos"], "speed": DECIMALS["speed"]},
             **{k: named(model.muscle_names, k) for k in ("u", "gamma", "act", "l_ce", "f_mtu")}})
 
+        def joint(b: int) -> int:
+            return next((j for j in range(m.njnt) if m.jnt_bodyid[j] == b), -1)
+
         def frame(b: int) -> str:          # a body's frame: its joint's name, or the body's
-            joints = [j for j in range(m.njnt) if m.jnt_bodyid[j] == b]
+            j = joint(b)
             if b == 0:
                 return "world"
-            if joints:
-                j = joints[0]
+            if j >= 0:
                 return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
             return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}"
 
@@ -146,23 +147,23 @@ class Viewer:
         # per frame: parent, child, joint (-1: fixed), the pose in the parent (position,
         # quaternion) at the reference angle, and the constants of frame_poses
         self.frames = []
+        fixed = (np.zeros(3), np.zeros(3), 0.0)
         for b in range(1, m.nbody):
-            j = next((j for j in range(m.njnt) if m.jnt_bodyid[j] == b), -1)
-            joint = (m.jnt_pos[j], m.jnt_axis[j], float(m.qpos0[m.jnt_qposadr[j]])) if j >= 0 \
-                else (np.zeros(3), np.zeros(3), 0.0)
+            j = joint(b)
+            hinge = (m.jnt_pos[j], m.jnt_axis[j], float(m.qpos0[m.jnt_qposadr[j]])) if j >= 0 \
+                else fixed
             self.frames.append((frame(int(m.body_parentid[b])), frame(b), j,
-                                *_hinge(m.body_pos[b], m.body_quat[b], *joint)))
+                                *_hinge(m.body_pos[b], m.body_quat[b], *hinge)))
         sid = model.hand_site_id
         self.frames.append((frame(int(m.site_bodyid[sid])), "hand", -1,
-                            *_hinge(m.site_pos[sid], m.site_quat[sid], np.zeros(3),
-                                    np.zeros(3), 0.0)))
+                            *_hinge(m.site_pos[sid], m.site_quat[sid], *fixed)))
         self.tf = JsonRows({"transforms": [
             {"timestamp": {"sec": DECIMALS["time"], "nsec": DECIMALS["time"]},
              "parent_frame_id": parent, "child_frame_id": child,
              "translation": dict.fromkeys("xyz", DECIMALS["trans"]),
              "rotation": dict.fromkeys("xyzw", DECIMALS["rot"])}
             for parent, child, *_ in self.frames]})
-        self._scene = json.dumps(self._entities(m, mujoco), separators=(",", ":"))
+        self._scene = json.dumps(self._entities(mujoco), separators=(",", ":"))
 
     def frame_poses(self, q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per frame, translation (n, 3) and rotation quaternion (n, 4; w, x, y, z) relative
@@ -177,9 +178,9 @@ class Viewer:
                         np.outer(np.cos(0.5 * th), quat) + np.outer(np.sin(0.5 * th), p)))
         return out
 
-    def _entities(self, m, mujoco) -> list[dict]:
+    def _entities(self, mujoco) -> list[dict]:
         """The model's visible geoms (group < 3) and the hand site, as SceneEntity dicts."""
-        by_frame: dict[str, dict[str, list]] = {}
+        m, by_frame = self.m, {}
 
         def xyz(v, keys="xyz") -> dict:
             return dict(zip(keys, map(float, v), strict=True))
@@ -241,10 +242,10 @@ class Viewer:
         return np.concatenate(cols, axis=1)
 
     def messages(self, traj: Trajectory, episode: int, t0_ns: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Log times [ns] and JSON texts (rows of uint8 arrays, :meth:`JsonRows.render`) of
-        one episode's /arm26/state and /tf: ``(times, state, tf_times, tf)``. Samples with
-        a non-finite value (a failed episode's last rows) are left out."""
+                 ) -> list[tuple[str, int, bytes]]:
+        """(topic, log time [ns], JSON text) of one episode's viewing messages: the scene,
+        then /arm26/state, then /tf. Samples with a non-finite value (a failed episode's last
+        rows) are left out."""
         idx = self.sample_indices(traj)
         X = self.state_rows(traj, idx, episode)
         ok = self.state.finite_rows(X)
@@ -258,4 +259,7 @@ class Viewer:
                             for c in (*cols, trans, rot[:, 1:], rot[:, :1])], axis=1
                            ) if rows.size else np.zeros((0, 9 * len(self.frames)))
         good = self.tf.finite_rows(T)
-        return times, self.state.render(X), times[rows][good], self.tf.render(T[good])
+        return [(TOPIC_SCENE, t0_ns, self.scene(t0_ns)),
+                *zip([TOPIC_STATE] * idx.size, times.tolist(), self.state.render(X), strict=True),
+                *zip([TOPIC_TF] * int(good.sum()), times[rows][good].tolist(),
+                     self.tf.render(T[good]), strict=True)]

@@ -12,21 +12,20 @@ fresh file that then replaces it.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
 import time
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import mcap.writer
-import numpy as np
 import zstandard
-from mcap.opcode import Opcode
-from mcap.records import MessageIndex
 
 from ..model import ArmModel
 from ..trajectory import Trajectory
@@ -37,18 +36,14 @@ from .common import (
     GAP_NS,
     MODEL_ATTACHMENT,
     MUSCLE_RATE,
-    MUSCLE_SERIES,
     TF_EVERY,
     TOPIC_EPISODE,
     TOPIC_RUN,
-    TOPIC_SCENE,
-    TOPIC_STATE,
-    TOPIC_TF,
     TOPIC_TRAJECTORY,
-    TRAJECTORY_ENCODING,
     VIEW_RATE,
     _dumps,
     _plain,
+    check_muscle_series,
     environment,
     message_json,
     message_value,
@@ -60,78 +55,21 @@ SYNC_INTERVAL = 1.0
 #: zstd level of the chunks: mcap 1.6 compresses at zstd's default, 3, and has no parameter
 #: for it; level 1 takes half the time and on the viewing JSON is 17 % smaller.
 ZSTD_LEVEL = 1
+#: Stands in for the ``zstandard`` module in ``mcap.writer`` while :func:`_flush` finishes a
+#: chunk (mcap 1.6 calls ``zstandard.compress(data)`` there; a compressor per call, so
+#: thread-safe: another thread's Writer at the same moment gets either level, both plain zstd).
+_ZSTD = SimpleNamespace(compress=functools.partial(zstandard.compress, level=ZSTD_LEVEL))
 _fdatasync = getattr(os, "fdatasync", os.fsync)
 _monotonic = time.monotonic
-_RECORD = [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
-           ("log", "<u8"), ("publish", "<u8")]
 
 
-class _Zstd:
-    """Stands in for the ``zstandard`` module in ``mcap.writer`` while :class:`_Writer`
-    finishes a chunk (mcap 1.6 calls ``zstandard.compress(data)`` there). A compressor per
-    call (8 us): they are not thread-safe; another thread's writer at the same moment gets
-    either level, both plain zstd."""
-
-    @staticmethod
-    def compress(data: bytes) -> bytes:
-        return zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(data)
-
-
-class _Writer(mcap.writer.Writer):
-    """``mcap.writer.Writer`` with chunks compressed at :data:`ZSTD_LEVEL` and
-    :meth:`add_messages`, many messages on one channel in one call (~400 messages per episode
-    through ``add_message`` cost ~4 ms, a third of the time budget for recording). This relies
-    on mcap 1.6's private ``_Writer__chunk_builder`` and ``_Writer__statistics`` (pinned in
-    pyproject.toml; the tests read the files back with ``mcap.reader`` and compare)."""
-
-    def flush(self) -> None:
-        mcap.writer.zstandard = _Zstd
-        try:
-            super().flush()
-        finally:
-            mcap.writer.zstandard = zstandard
-
-    def add_messages(self, channel_id: int, times: Sequence[int], payloads, sequence: int = 0
-                     ) -> None:
-        """The records and index entries ``add_message`` would append to the chunk in
-        progress; ``payloads``: a list of bytes, or the rows of an (n, L) uint8 array."""
-        if not len(payloads):
-            return
-        times = np.asarray(times, dtype=np.int64)
-        if not isinstance(payloads, np.ndarray):              # of one length (JsonRows)
-            payloads = np.frombuffer(b"".join(payloads), np.uint8).reshape(len(times), -1)
-        n, size = payloads.shape
-        head = np.zeros(n, dtype=_RECORD)
-        head["op"], head["length"], head["channel"] = Opcode.MESSAGE, 22 + size, channel_id
-        head["sequence"], head["log"], head["publish"] = sequence, times, times
-        records = np.empty((n, 31 + size), dtype=np.uint8)
-        records[:, :31] = head.view(np.uint8).reshape(n, 31)
-        records[:, 31:] = payloads
-        builder, stats = self._Writer__chunk_builder, self._Writer__statistics
-        offsets = builder.count + (31 + size) * np.arange(n, dtype=np.int64)
-        builder.record_writer.write(records)
-        lo, hi = int(times.min()), int(times.max())
-        for rec, count in ((builder, builder.num_messages), (stats, stats.message_count)):
-            rec.message_start_time = min(rec.message_start_time, lo) if count else lo
-            rec.message_end_time = max(rec.message_end_time, hi)
-        builder.num_messages += n
-        builder.message_indices.setdefault(channel_id, _MessageIndex(channel_id, [])
-                                           ).records.append(np.stack([times, offsets], axis=1))
-        stats.channel_message_counts[channel_id] += n
-        stats.message_count += n
-
-
-class _MessageIndex(MessageIndex):
-    """A MessageIndex whose records are (k, 2) arrays of (log time, offset), written in one
-    piece (``MessageIndex.write`` packs entry by entry)."""
-
-    def write(self, stream) -> None:
-        entries = np.concatenate([np.reshape(r, (-1, 2)) for r in self.records]).astype("<u8")
-        stream.start_record(Opcode.MESSAGE_INDEX)
-        stream.write2(self.channel_id)
-        stream.write4(entries.nbytes)
-        stream.write(entries.tobytes())
-        stream.finish_record()
+def _flush(w: mcap.writer.Writer) -> None:
+    """``w.flush()``, the chunk in progress compressed at :data:`ZSTD_LEVEL`."""
+    mcap.writer.zstandard = _ZSTD
+    try:
+        w.flush()
+    finally:
+        mcap.writer.zstandard = zstandard
 
 
 class RunWriter:
@@ -166,71 +104,58 @@ class RunWriter:
             config = json.loads(_dumps(dict(config)))
         except TypeError as exc:
             raise TypeError(f"config is not JSON-serialisable: {exc}") from None
-        self._setup(path, config, model, fsync, muscle_series, sync_interval)
-        self._open(environment(), [])
+        self._open(path, config, model, fsync, muscle_series, sync_interval, environment(), [])
         self._commit()
 
-    def _setup(self, path: Path, config: dict, model: ArmModel, fsync: bool,
-               muscle_series: str, sync_interval: float) -> None:
-        if not float(sync_interval) >= 0:
-            raise ValueError(f"sync_interval must be >= 0 seconds, got {sync_interval!r}")
-        if muscle_series not in MUSCLE_SERIES:
-            raise ValueError(f"muscle_series must be one of {MUSCLE_SERIES}, got "
-                             f"{muscle_series!r}")
-        self.path, self.config, self.model = path, config, model
-        self.muscle_series = muscle_series
-        self.episodes: list[dict] = []
-        self._fsync, self.sync_interval = fsync, float(sync_interval)
-        self._last_sync = -math.inf
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="arm26-recording")
-        self._pending: Future | None = None
-        self._t_next_ns = 0
-        self._best = (math.inf, -1)
-        self._closed = False
-        self._viewer = Viewer(model)
-        self._consts = predict.constants(model)
-        self._live = live.SINK
-
-    def _open(self, env: dict[str, str], resumes: list[dict]) -> None:
+    def _open(self, path: Path, config: dict, model: ArmModel, fsync: bool, muscle_series: str,
+              sync_interval: float, env: dict[str, str], resumes: list[dict]) -> None:
         """Start ``<path>.tmp``: header, metadata, model, schemas, channels, /arm26/run."""
         from .. import __version__
 
-        self._tmp = self.path.with_name(self.path.name + ".tmp")
+        if not float(sync_interval) >= 0:
+            raise ValueError(f"sync_interval must be >= 0 seconds, got {sync_interval!r}")
+        check_muscle_series(muscle_series)
+        self.path, self.config, self.model, self.muscle_series = path, config, model, \
+            muscle_series
+        self.episodes: list[dict] = []
+        self._fsync, self.sync_interval, self._last_sync = fsync, float(sync_interval), -math.inf
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="arm26-recording")
+        self._pending: Future | None = None
+        self._t_next_ns, self._best, self._closed = 0, (math.inf, -1), False
+        self._viewer, self._consts, self._live = Viewer(model), predict.constants(model), \
+            live.SINK
+        self._tmp = path.with_name(path.name + ".tmp")
         self._file = open(self._tmp, "wb")  # noqa: SIM115 (kept open for the run)
-        w = self._mcap = _Writer(self._file, chunk_size=1 << 62)
+        w = self._mcap = mcap.writer.Writer(self._file, chunk_size=1 << 62)
         w.start(profile="", library=f"arm26/{__version__} mcap-python")
-        model = self.model
         w.add_metadata("arm26.config", {
-            "format": FORMAT, "config": _dumps(self.config),
-            **{str(k): v if isinstance(v, str) else _dumps(v) for k, v in self.config.items()
+            "format": FORMAT, "config": _dumps(config),
+            **{str(k): v if isinstance(v, str) else _dumps(v) for k, v in config.items()
                if str(k) not in ("format", "config")}})
         w.add_metadata("arm26.environment", dict(env))
+        names = {"muscle_names": list(model.muscle_names), "joint_names": list(model.joint_names)}
         model_meta = {"sha256": model.sha256, "attachment": MODEL_ATTACHMENT,
-                      "muscle_names": _dumps(list(model.muscle_names)),
-                      "joint_names": _dumps(list(model.joint_names)),
+                      **{k: _dumps(v) for k, v in names.items()},
                       "timestep": repr(model.timestep)}
         w.add_metadata("arm26.model", model_meta)
         w.add_metadata("arm26.recording", {
-            "muscle_series": self.muscle_series, "trajectory_version": str(VERSION),
+            "muscle_series": muscle_series, "trajectory_version": str(VERSION),
             "muscle_rate": repr(MUSCLE_RATE), "view_rate": repr(VIEW_RATE),
             "tf_every": str(TF_EVERY)})
         for r in resumes:
             w.add_metadata("arm26.resume", r)
         w.add_attachment(0, 0, MODEL_ATTACHMENT, "application/xml", model.xml.encode())
-        self._channels = channels(model)
-        self._chan = {}
+        self._channels, self._chan = schemas.channels(model), {}
         for topic, (name, encoding, schema, message_encoding) in self._channels.items():
             sid = w.register_schema(name, encoding, schemas.schema_bytes(schema))
             self._chan[topic] = w.register_channel(topic, message_encoding, sid)
-        run_msg = {"format": FORMAT, "config": self.config, "config_json": _dumps(self.config),
-                   "environment": env,
-                   "model": {**model_meta, "muscle_names": list(model.muscle_names),
-                             "joint_names": list(model.joint_names)}}
-        self._run_msg = message_json(run_msg, schemas.RUN_SCHEMA)
-        w.add_message(self._chan[TOPIC_RUN], 0, self._run_msg, 0)
-        w.flush()
+        run_msg = message_json({"format": FORMAT, "config": config, "config_json": _dumps(config),
+                                "environment": env, "model": {**model_meta, **names}},
+                               schemas.RUN_SCHEMA)
+        w.add_message(self._chan[TOPIC_RUN], 0, run_msg, 0)
+        _flush(w)
         if self._live:
-            self._live.start(self._channels, self._run_msg)
+            self._live.start(self._channels, run_msg)
 
     def _commit(self) -> None:
         """Atomically move the fresh file to its final name (the handle stays valid)."""
@@ -281,7 +206,6 @@ class RunWriter:
         s.setdefault("best_so_far", best if best_i >= 0 else J)
         s.setdefault("best_index", best_i if best_i >= 0 else index)
         s.setdefault("is_best", best_i == index)
-        self._best = (best, best_i)
         s["t_start_ns"] = self._t_next_ns
         s["t_start"] = self._t_next_ns / 1e9
         s["duration"] = float(traj.t[-1]) if traj.n else 0.0
@@ -306,35 +230,28 @@ class RunWriter:
         if tuple(traj.muscle_names) != tuple(self.model.muscle_names):
             raise ValueError(f"trajectory muscles {traj.muscle_names} do not match the model's "
                              f"{self.model.muscle_names}")
-        best_before = self._best
-        try:
-            s = self._complete_summary(index, traj, summary)
-            summary_bytes = message_json(s, schemas.EPISODE_SCHEMA)
-        except (TypeError, ValueError):
-            self._best = best_before
-            raise
+        summary_bytes = message_json(self._complete_summary(index, traj, summary),
+                                     schemas.EPISODE_SCHEMA)
         t0 = self._t_next_ns
         data = encode_trajectory(traj, index, self._consts, muscle_series=self.muscle_series)
-        times, state, tf_times, tf = self._viewer.messages(traj, index, t0)
+        viewing = self._viewer.messages(traj, index, t0)
         self._wait_sync()
-        self._write_chunks([[(TOPIC_TRAJECTORY, [t0], [data])],
-                            [(TOPIC_SCENE, [t0], [self._viewer.scene(t0)]),
-                             (TOPIC_STATE, times, state), (TOPIC_TF, tf_times, tf)],
-                            [(TOPIC_EPISODE, [t0], [summary_bytes])]], index)
+        self._write_chunks([[(TOPIC_TRAJECTORY, t0, data)], viewing,
+                            [(TOPIC_EPISODE, t0, summary_bytes)]], index)
         if self._fsync and _monotonic() - self._last_sync >= self.sync_interval:
             self._last_sync = _monotonic()
             self._pending = self._pool.submit(_fdatasync, self._file.fileno())
         self._after_episode(message_value(summary_bytes))
         return self.episodes[-1]
 
-    def _write_chunks(self, groups: list, index: int) -> None:
-        """Each group of (topic, times, payloads) as one chunk, flushed (and streamed)."""
-        for group in groups:
-            for topic, times, payloads in group:
-                self._mcap.add_messages(self._chan[topic], times, payloads, index)
-            self._mcap.flush()
+    def _write_chunks(self, chunks: list[list[tuple[str, int, bytes]]], index: int) -> None:
+        """Each list of (topic, log time, data) as one chunk, flushed (and streamed)."""
+        for chunk in chunks:
+            for topic, t, data in chunk:
+                self._mcap.add_message(self._chan[topic], t, data, t, index)
+            _flush(self._mcap)
         if self._live:
-            self._live.log([m for g in groups for m in g])
+            self._live.log([m for c in chunks for m in c])
 
     def _after_episode(self, s: dict) -> None:
         """Advance the writer past a recorded episode summary (write_episode, resume, bench)."""
@@ -403,9 +320,6 @@ class RunWriter:
                              f"recorded {run.muscle_series!r}")
         update = json.loads(_dumps(dict(config_update or {})))
         changed = {k: run.config.get(k) for k, v in update.items() if run.config.get(k) != v}
-        writer = cls.__new__(cls)
-        writer._setup(path, {**run.config, **update}, recorded, fsync, run.muscle_series,
-                      sync_interval)
         now = environment()
         record = {**({"config_was": _dumps(changed)} if changed else {}),
                   "resumed_utc": now["created_utc"], "kept_episodes": str(len(run)),
@@ -414,31 +328,12 @@ class RunWriter:
         if dropped:
             warnings.warn(f"{path}: resuming an interrupted run after its {len(run)} complete "
                           f"episode(s)", RuntimeWarning, stacklevel=2)
-        writer._open(run.environment, [*run.resumes, record])
+        writer = cls.__new__(cls)
+        writer._open(path, {**run.config, **update}, recorded, fsync, run.muscle_series,
+                     sync_interval, run.environment, [*run.resumes, record])
         for i, summary in enumerate(run.episodes):
-            chunks: list[dict[str, tuple[list, list]]] = [{}, {}, {}]
-            for topic, t, data in run.messages(i):
-                k = 0 if topic == TOPIC_TRAJECTORY else 2 if topic == TOPIC_EPISODE else 1
-                times, payloads = chunks[k].setdefault(topic, ([], []))
-                times.append(t)
-                payloads.append(data)
-            writer._write_chunks([[(topic, *tp) for topic, tp in c.items()] for c in chunks], i)
+            writer._write_chunks(run.chunks(i), i)
             writer._after_episode(summary)
         writer._commit()
         return writer
 
-
-def channels(model: ArmModel) -> dict[str, tuple[str, str, dict, str]]:
-    """topic -> (schema name, schema encoding, schema, message encoding) of a run file."""
-    state = schemas.state_schema(model.joint_names, model.muscle_names)
-    return {
-        TOPIC_RUN: ("arm26.Run", "jsonschema", schemas.RUN_SCHEMA, "json"),
-        TOPIC_EPISODE: ("arm26.EpisodeSummary", "jsonschema", schemas.EPISODE_SCHEMA, "json"),
-        TOPIC_SCENE: ("foxglove.SceneUpdate", "jsonschema",
-                      schemas.foxglove_schema("SceneUpdate"), "json"),
-        TOPIC_STATE: ("arm26.State", "jsonschema", state, "json"),
-        TOPIC_TF: ("foxglove.FrameTransforms", "jsonschema",
-                   schemas.foxglove_schema("FrameTransforms"), "json"),
-        TOPIC_TRAJECTORY: ("arm26.TrajectoryColumns", TRAJECTORY_ENCODING,
-                           schemas.TRAJECTORY_HEADER_SCHEMA, TRAJECTORY_ENCODING),
-    }

@@ -29,8 +29,8 @@ class LiveSink:
         self.port = self.server.port
         self._channels: dict = {}
 
-    def start(self, channels: dict, run_message: bytes) -> None:
-        """Advertise the run file's channels (once) and send its /arm26/run message."""
+    def start(self, channels: dict) -> None:
+        """Advertise the run file's channels (once)."""
         from .schemas import schema_bytes
 
         for topic, (name, encoding, schema, message_encoding) in channels.items():
@@ -39,7 +39,6 @@ class LiveSink:
                     topic, message_encoding=message_encoding, context=self._context,
                     schema=self._fox.Schema(name=name, encoding=encoding,
                                             data=schema_bytes(schema)))
-        self.log([("/arm26/run", 0, run_message)])
 
     def log(self, messages: Iterable[tuple[str, int, bytes]]) -> None:
         """Send (topic, log time, data) messages."""

@@ -55,16 +55,16 @@ class _Index:
     channels: dict[int, Channel] = field(default_factory=dict)
     metadata: list[Metadata] = field(default_factory=list)
     attachments: dict[str, bytes] = field(default_factory=dict)
-    #: (offset of the chunk record, channel ids of its message indexes: may be empty)
-    chunks: list[tuple[int, set[int]]] = field(default_factory=list)
+    #: (offset of the chunk record, the topics of its messages)
+    chunks: list[tuple[int, set[str]]] = field(default_factory=list)
     complete: bool = False
     note: str = ""                       # why the file is not complete
 
 
-def _chunk_records(f, offset: int) -> list:
-    """The Channel and Message records of the chunk at ``offset``, by mcap's parser, CRC
-    checked; the record's lengths must agree (mcap's parser does not check them, and zstd
-    ignores what follows a frame)."""
+def _chunk_messages(f, offset: int, channels: dict[int, Channel]) -> list[tuple[str, int, bytes]]:
+    """(topic, log time, data) of the messages of the chunk at ``offset`` (its Channel records
+    go into ``channels``), by mcap's parser with the CRC checked; the record's lengths must
+    agree (mcap's parser does not check them, and zstd ignores what follows a frame)."""
     f.seek(offset)
     op, length = struct.unpack("<BQ", f.read(9))
     stream = ReadDataStream(io.BytesIO(f.read(length) if op == Opcode.CHUNK and
@@ -72,7 +72,10 @@ def _chunk_records(f, offset: int) -> list:
     chunk = Chunk.read(stream)
     if stream.count != length or not chunk.uncompressed_crc:
         raise McapError(f"damaged chunk record at byte {offset}")
-    return breakup_chunk(chunk, validate_crc=True)
+    records = breakup_chunk(chunk, validate_crc=True)
+    channels.update((r.id, r) for r in records if isinstance(r, Channel))
+    return [(channels[r.channel_id].topic, r.log_time, r.data) for r in records
+            if isinstance(r, Message)]
 
 
 def _from_summary(f, size: int) -> _Index | None:
@@ -92,7 +95,8 @@ def _from_summary(f, size: int) -> _Index | None:
     return summary and _Index(
         dict(summary.channels), list(reader.iter_metadata()),
         {a.name: a.data for a in reader.iter_attachments()},
-        [(c.chunk_start_offset, set(c.message_index_offsets)) for c in summary.chunk_indexes],
+        [(c.chunk_start_offset, {summary.channels[i].topic for i in c.message_index_offsets})
+         for c in summary.chunk_indexes],
         complete=True)
 
 
@@ -114,26 +118,23 @@ def _scan(f, size: int) -> _Index:
             idx.chunks.append((pos, set()))
         elif op == Opcode.MESSAGE_INDEX and idx.chunks:
             idx.chunks[-1][1].add(struct.unpack("<H", f.read(2))[0])
-        elif op in (Opcode.METADATA, Opcode.ATTACHMENT):
-            rec = (Metadata if op == Opcode.METADATA else Attachment).read(
-                ReadDataStream(io.BytesIO(f.read(length))))
-            if op == Opcode.METADATA:
-                idx.metadata.append(rec)
-            else:
-                idx.attachments[rec.name] = rec.data
+        elif op == Opcode.METADATA:
+            idx.metadata.append(Metadata.read(ReadDataStream(io.BytesIO(f.read(length)))))
+        elif op == Opcode.ATTACHMENT:
+            rec = Attachment.read(ReadDataStream(io.BytesIO(f.read(length))))
+            idx.attachments[rec.name] = rec.data
         elif op in (Opcode.DATA_END, Opcode.FOOTER):
             idx.note = "its summary section is damaged"
             break
         elif op not in (Opcode.HEADER, Opcode.SCHEMA, Opcode.CHANNEL):
             raise McapError(f"unexpected record (opcode {op:#x}) at byte {pos}")
         pos += 9 + length
-    for offset, ids in idx.chunks:          # channels are in the first chunk(s)
-        if not idx.channels or not ids:
-            for r in _chunk_records(f, offset):
-                if isinstance(r, Channel):
-                    idx.channels[r.id] = r
-                elif isinstance(r, Message):
-                    ids.add(r.channel_id)
+    for k, (offset, ids) in enumerate(idx.chunks):
+        # the channels are in the first chunk(s); a chunk cut off before its message indexes
+        # is read for its topics
+        read = set() if idx.channels and ids else {
+            t for t, _, _ in _chunk_messages(f, offset, idx.channels)}
+        idx.chunks[k] = (offset, read | {idx.channels[c].topic for c in ids if c in idx.channels})
     return idx
 
 
@@ -199,30 +200,25 @@ class Run:
         self.model_xml = xml.decode()
         self._model: ArmModel | None = None
         self.episodes: list[dict] = []
-        #: per episode, its chunks (offset, channel ids): trajectory, viewing, summary
-        self._chunks: list[list[tuple[int, set[int]]]] = []
+        #: per episode, its chunks (offset, topics): trajectory, viewing, summary
+        self._chunks: list[list[tuple[int, set[str]]]] = []
         self._read_summaries()
 
-    def _messages(self, f, offset: int) -> list[tuple[str, int, bytes]]:
-        """(topic, log time, data) of the messages of the chunk at ``offset``."""
-        channels = self._index.channels
-        return [(channels[r.channel_id].topic, r.log_time, r.data)
-                for r in _chunk_records(f, offset) if isinstance(r, Message)]
-
     def _read_summaries(self) -> None:
-        """The summary of every episode whose summary chunk is in the file; the /arm26/run
-        message against the metadata (which has no CRC in MCAP; the chunk has)."""
-        pending: list[tuple[int, set[int]]] = []
+        """The summary of every episode whose summary chunk is in the file; /arm26/run against
+        the configuration metadata (MCAP metadata has no CRC, a chunk has)."""
+        pending: list[tuple[int, set[str]]] = []
         with open(self.path, "rb") as f:
             for chunk in self._index.chunks:
-                topics = self._topics(chunk)
+                topics = chunk[1]
                 if TOPIC_EPISODE not in topics and topics != {TOPIC_RUN}:
                     pending.append(chunk)
                     continue
                 what = "damaged /arm26/run message" if TOPIC_RUN in topics else \
                     f"episode {len(self)}: damaged summary"
                 try:
-                    value = message_value(self._messages(f, chunk[0])[0][2])
+                    value = message_value(_chunk_messages(f, chunk[0], self._index.channels
+                                                          )[0][2])
                     if TOPIC_EPISODE in topics and value.get("index") != len(self):
                         raise ValueError(f"summary of episode {value.get('index')!r}")
                 except _ERRORS as exc:
@@ -236,9 +232,6 @@ class Run:
                     raise RecordingError(f"{self.path}: corrupted: the arm26.config metadata "
                                          "differs from the configuration in /arm26/run")
         self._tail = len(pending)
-
-    def _topics(self, chunk: tuple[int, set[int]]) -> set[str]:
-        return {self._index.channels[c].topic for c in chunk[1] if c in self._index.channels}
 
     def __len__(self) -> int:
         return len(self.episodes)
@@ -274,17 +267,16 @@ class Run:
 
     def chunks(self, i: int, topic: str | None = None) -> list[list[tuple[str, int, bytes]]]:
         """Per chunk of episode ``i`` (the trajectory, the viewing channels, the summary; only
-        those holding ``topic`` if given), (topic, log time, data) of its messages."""
-        n = len(self)
-        if not -n <= i < n:
-            raise IndexError(f"{self.path}: episode {i} out of range (0..{n - 1})")
-        i %= n
+        those holding ``topic`` if given), the (topic, log time, data) of its messages."""
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"{self.path}: episode {i} out of range (0..{len(self) - 1})")
         try:
             with open(self.path, "rb") as f:
-                return [self._messages(f, chunk[0]) for chunk in self._chunks[i]
-                        if topic is None or topic in self._topics(chunk)]
+                return [_chunk_messages(f, offset, self._index.channels)
+                        for offset, topics in self._chunks[i] if topic in (None, *topics)]
         except _ERRORS as exc:
-            raise RecordingError(f"{self.path}: episode {i}: damaged ({exc})") from None
+            raise RecordingError(f"{self.path}: episode {i % len(self)}: damaged ({exc})"
+                                 ) from None
 
     def trajectory(self, i: int, full: bool = False, *,
                    tolerance: float = VERIFY_TOLERANCE) -> Trajectory:

@@ -1,17 +1,15 @@
 """RunWriter: one optimisation run to one MCAP file, on ``mcap.writer.Writer``.
 
-Per episode three chunks, each finished by the writer's ``flush()`` (which also flushes the
-file): the trajectory (``/arm26/trajectory``), the viewing channels (``/arm26/scene``,
-``/arm26/state``, ``/tf``) and last the summary (``/arm26/episode``). An episode counts as
-recorded once its summary chunk is in the file, so a kill of the process at any moment loses
-at most the episode being written. The file is ``fdatasync``-ed in a background thread at most
-every ``sync_interval`` seconds (power-loss safety). :meth:`RunWriter.resume` continues a
-file: its complete episodes are copied, message by message and in the same chunks, into a
-fresh file that then replaces it.
+Per episode three chunks, each finished by the Writer's ``flush()`` (which also flushes the
+file): the trajectory, the viewing channels, last the summary. An episode counts as recorded
+once its summary chunk is in the file, so a kill of the process at any moment loses at most
+the episode being written. The file is ``fdatasync``-ed in a background thread at most every
+``sync_interval`` seconds (power-loss safety).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import math
@@ -56,8 +54,8 @@ SYNC_INTERVAL = 1.0
 #: for it; level 1 takes half the time and on the viewing JSON is 17 % smaller.
 ZSTD_LEVEL = 1
 #: Stands in for the ``zstandard`` module in ``mcap.writer`` while :func:`_flush` finishes a
-#: chunk (mcap 1.6 calls ``zstandard.compress(data)`` there; a compressor per call, so
-#: thread-safe: another thread's Writer at the same moment gets either level, both plain zstd).
+#: chunk (mcap 1.6 calls ``zstandard.compress(data)``); a compressor per call, so another
+#: thread's Writer at the same moment gets either level, both plain zstd.
 _ZSTD = SimpleNamespace(compress=functools.partial(zstandard.compress, level=ZSTD_LEVEL))
 _fdatasync = getattr(os, "fdatasync", os.fsync)
 _monotonic = time.monotonic
@@ -115,15 +113,13 @@ class RunWriter:
         if not float(sync_interval) >= 0:
             raise ValueError(f"sync_interval must be >= 0 seconds, got {sync_interval!r}")
         check_muscle_series(muscle_series)
-        self.path, self.config, self.model, self.muscle_series = path, config, model, \
-            muscle_series
-        self.episodes: list[dict] = []
+        self.path, self.config, self.model = path, config, model
+        self.muscle_series, self.episodes = muscle_series, []
         self._fsync, self.sync_interval, self._last_sync = fsync, float(sync_interval), -math.inf
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="arm26-recording")
         self._pending: Future | None = None
         self._t_next_ns, self._best, self._closed = 0, (math.inf, -1), False
-        self._viewer, self._consts, self._live = Viewer(model), predict.constants(model), \
-            live.SINK
+        self._viewer, self._consts = Viewer(model), predict.constants(model)
         self._tmp = path.with_name(path.name + ".tmp")
         self._file = open(self._tmp, "wb")  # noqa: SIM115 (kept open for the run)
         w = self._mcap = mcap.writer.Writer(self._file, chunk_size=1 << 62)
@@ -145,30 +141,28 @@ class RunWriter:
         for r in resumes:
             w.add_metadata("arm26.resume", r)
         w.add_attachment(0, 0, MODEL_ATTACHMENT, "application/xml", model.xml.encode())
-        self._channels, self._chan = schemas.channels(model), {}
-        for topic, (name, encoding, schema, message_encoding) in self._channels.items():
+        self._chan, channels = {}, schemas.channels(model)
+        for topic, (name, encoding, schema, message_encoding) in channels.items():
             sid = w.register_schema(name, encoding, schemas.schema_bytes(schema))
             self._chan[topic] = w.register_channel(topic, message_encoding, sid)
         run_msg = message_json({"format": FORMAT, "config": config, "config_json": _dumps(config),
                                 "environment": env, "model": {**model_meta, **names}},
                                schemas.RUN_SCHEMA)
-        w.add_message(self._chan[TOPIC_RUN], 0, run_msg, 0)
-        _flush(w)
+        self._live = live.SINK
         if self._live:
-            self._live.start(self._channels, run_msg)
+            self._live.start(channels)
+        self._write_chunks([[(TOPIC_RUN, 0, run_msg)]], 0)
 
     def _commit(self) -> None:
         """Atomically move the fresh file to its final name (the handle stays valid)."""
         self._sync(force=True)
         os.replace(self._tmp, self.path)
-        try:
+        with contextlib.suppress(OSError):      # platforms without directory fds
             fd = os.open(self.path.parent, os.O_RDONLY)
             try:
                 os.fsync(fd)
             finally:
                 os.close(fd)
-        except OSError:  # pragma: no cover (platforms without directory fds)
-            pass
 
     def _sync(self, force: bool = False) -> None:
         self._wait_sync()
@@ -187,30 +181,24 @@ class RunWriter:
         return len(self.episodes)
 
     def _complete_summary(self, index: int, traj: Trajectory, summary: Mapping) -> dict:
-        s = dict(summary)
-        if "J_total" not in s:
+        """``summary`` with what :meth:`write_episode` fills in."""
+        if "J_total" not in summary:
             raise ValueError("summary must hold 'J_total'")
-        s["index"] = index
-        s.setdefault("u", [float(x) for x in traj.u])
-        s.setdefault("status", traj.status)
-        if "settle_time" not in s and traj.settle_time is not None:
-            s["settle_time"] = float(traj.settle_time)
-        if s.get("settle_time", 0) is None:
-            del s["settle_time"]
-        if "endpoint" not in s and traj.n:
-            s["endpoint"] = [float(x) for x in traj.endpoint]
-        J = float(s["J_total"])
-        best, best_i = self._best
+        J, (best, best_i) = float(summary["J_total"]), self._best
         if J < best:                          # NaN never becomes the best
             best, best_i = J, index
-        s.setdefault("best_so_far", best if best_i >= 0 else J)
-        s.setdefault("best_index", best_i if best_i >= 0 else index)
-        s.setdefault("is_best", best_i == index)
-        s["t_start_ns"] = self._t_next_ns
-        s["t_start"] = self._t_next_ns / 1e9
-        s["duration"] = float(traj.t[-1]) if traj.n else 0.0
-        s["n_samples"] = traj.n
-        return s
+        s = {**summary, "index": index}
+        for k, v in {"u": [float(x) for x in traj.u], "status": traj.status,
+                     "settle_time": None if traj.settle_time is None else float(traj.settle_time),
+                     **({"endpoint": [float(x) for x in traj.endpoint]} if traj.n else {}),
+                     "best_so_far": best if best_i >= 0 else J,
+                     "best_index": best_i if best_i >= 0 else index,
+                     "is_best": best_i == index}.items():
+            s.setdefault(k, v)
+        if s["settle_time"] is None:
+            del s["settle_time"]
+        return {**s, "t_start_ns": self._t_next_ns, "t_start": self._t_next_ns / 1e9,
+                "duration": float(traj.t[-1]) if traj.n else 0.0, "n_samples": traj.n}
 
     def write_episode(self, index: int, traj: Trajectory, summary: Mapping[str, Any]) -> dict:
         """Append one episode; returns the summary as recorded.
@@ -244,11 +232,11 @@ class RunWriter:
         self._after_episode(message_value(summary_bytes))
         return self.episodes[-1]
 
-    def _write_chunks(self, chunks: list[list[tuple[str, int, bytes]]], index: int) -> None:
-        """Each list of (topic, log time, data) as one chunk, flushed (and streamed)."""
+    def _write_chunks(self, chunks: list[list[tuple[str, int, bytes]]], sequence: int) -> None:
+        """Each list of (topic, log time, data) as one chunk, flushed (and streamed live)."""
         for chunk in chunks:
             for topic, t, data in chunk:
-                self._mcap.add_message(self._chan[topic], t, data, t, index)
+                self._mcap.add_message(self._chan[topic], t, data, t, sequence)
             _flush(self._mcap)
         if self._live:
             self._live.log([m for c in chunks for m in c])
@@ -294,11 +282,13 @@ class RunWriter:
         """Reopen a run file (interrupted or finished) to append episodes, from
         ``writer.n_episodes`` on; an unfinished last episode is dropped (with a warning).
 
-        ``config``, ``model``, ``muscle_series``: if given, must equal the recorded ones
-        (ValueError otherwise). ``config_update``: keys of the configuration this resume
-        changes (an experiment's larger budget); the ``arm26.resume`` record notes the resume
-        and keeps the old values. ``writer.episodes`` holds the kept summaries, with the exact
-        float64 ``u`` and ``J_total`` the optimiser was told.
+        The complete episodes are copied, message by message and in the same chunks, into a
+        fresh file that then replaces the original (untouched until then). ``config``,
+        ``model``, ``muscle_series``: if given, must equal the recorded ones (ValueError
+        otherwise). ``config_update``: keys of the configuration this resume changes (an
+        experiment's larger budget); the ``arm26.resume`` record notes the resume and keeps
+        the old values. ``writer.episodes`` holds the kept summaries, with the exact float64
+        ``u`` and ``J_total`` the optimiser was told.
         """
         from .reader import read_run
 
@@ -336,4 +326,3 @@ class RunWriter:
             writer._after_episode(summary)
         writer._commit()
         return writer
-

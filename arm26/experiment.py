@@ -62,7 +62,8 @@ import numpy as np
 
 from . import costs as _costs
 from .model import ArmModel
-from .recording import RecordingError, RunWriter, _dumps, read_run
+from .recording import RecordingError, RunWriter, read_run
+from .recording.common import _dumps
 from .rest import rest_postures
 from .tasks import PointToManifold, Task, task_from_dict
 from .trajectory import Trajectory

@@ -380,7 +380,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.episode is None:
                 list_episodes(run)
             else:
-                from .recording import _dumps
+                from .recording.common import _dumps
                 for i in chosen:
                     print(_dumps(run.episodes[i]))
             return EXIT_OK

@@ -52,7 +52,8 @@ from .experiment import (
     load_result,
 )
 from .model import ArmModel
-from .recording import RecordingError, _dumps, read_run
+from .recording import RecordingError, read_run
+from .recording.common import _dumps
 from .tasks import PointToManifold, PointToPoint, Task
 
 #: Fig. 3 shows these eight costs; Fig. 5 the ninth, jee.

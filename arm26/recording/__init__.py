@@ -21,9 +21,6 @@ from .common import (
     VIEW_PRECISION,
     VIEW_RATE,
     RecordingError,
-    _dumps,
-    _plain,
-    _unplain,
     environment,
     muscle_every,
     muscle_time,
@@ -43,5 +40,4 @@ __all__ = ["RecordingError", "RunWriter", "Run", "read_run", "encode_trajectory"
            "compare_trajectories", "array_differences", "simulation_settings", "environment",
            "FORMAT", "EPISODE_GAP", "VIEW_RATE", "VIEW_PRECISION", "FULL_RATE_FIELDS",
            "MUSCLE_FIELDS", "MUSCLE_SERIES", "VERIFY_TOLERANCE", "SYNC_INTERVAL", "TOPIC_RUN",
-           "TOPIC_EPISODE", "TOPIC_TRAJECTORY", "TOPIC_SCENE", "TOPIC_STATE", "TOPIC_TF",
-           "_dumps", "_plain", "_unplain"]
+           "TOPIC_EPISODE", "TOPIC_TRAJECTORY", "TOPIC_SCENE", "TOPIC_STATE", "TOPIC_TF"]

@@ -52,13 +52,10 @@ def sincos(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     k = np.where(np.abs(k) < 2.0 ** 20, k, 0.0)            # also maps NaN/inf to 0
     r = (x - k * _PIO2_HI) - k * _PIO2_LO
     r2 = r * r
-    ps = np.full_like(r, _SIN_C[-1])
-    for c in _SIN_C[-2::-1]:
-        ps = ps * r2 + c
+    ps, pc = np.full_like(r, _SIN_C[-1]), np.full_like(r, _COS_C[-1])
+    for cs, cc in zip(_SIN_C[-2::-1], _COS_C[-2::-1], strict=True):     # Horner
+        ps, pc = ps * r2 + cs, pc * r2 + cc
     s = r + (r * r2) * ps
-    pc = np.full_like(r, _COS_C[-1])
-    for c in _COS_C[-2::-1]:
-        pc = pc * r2 + c
     co = 1.0 + r2 * pc
     quad = k.astype(np.int64) & 3
     sin = np.where(quad == 0, s, np.where(quad == 1, co, np.where(quad == 2, -s, -co)))

@@ -46,26 +46,21 @@ def array_differences(stored: Trajectory, fresh: Trajectory
         return math.inf, f"n ({stored.n} vs {fresh.n} samples)"
     if stored.status != fresh.status:
         return math.inf, f"status ({stored.status!r} vs {fresh.status!r})"
-    prec = (stored.meta or {}).get("muscle_precision") or {}
+    meta = stored.meta or {}
     out: dict[str, tuple[float, float]] = {}
-    for name in list(TIME_SERIES) + ["u"]:
-        p = prec.get(name, 0.0) if name in MUSCLE_FIELDS else 0.0
+    for name in [*TIME_SERIES, "u"]:
+        p = (meta.get("muscle_precision") or {}).get(name, 0.0) if name in MUSCLE_FIELDS else 0.0
         if p is None:
             continue                                # not recorded
-        a = np.asarray(getattr(stored, name))
-        b = np.asarray(getattr(fresh, name))
+        a, b = np.asarray(getattr(stored, name)), np.asarray(getattr(fresh, name))
         if name in MUSCLE_FIELDS and a.shape[0] != b.shape[0]:
-            b = b[::int((stored.meta or {}).get("muscle_every", 1))]
+            b = b[::int(meta.get("muscle_every", 1))]
         if a.shape != b.shape:
             return math.inf, f"{name} (shape {a.shape} vs {b.shape})"
-        if not a.size:
-            out[name] = (0.0, float(p))
-            continue
-        same = (a == b) | (np.isnan(a) & np.isnan(b))
-        if p:
-            same |= np.isnan(a)                     # a sample the viewing channel lacks
+        # NaN equals NaN; in an array stored to a precision, NaN is a sample not stored
+        same = (a == b) | (np.isnan(a) & (np.isnan(b) | bool(p)))
         d = np.where(same, 0.0, np.abs(a - b))
-        out[name] = (float(np.max(np.where(np.isnan(d), np.inf, d))), float(p))
+        out[name] = (float(np.max(np.where(np.isnan(d), np.inf, d), initial=0.0)), float(p))
     return out
 
 
@@ -90,9 +85,6 @@ def compare_trajectories(stored: Trajectory, fresh: Trajectory) -> tuple[float, 
 
 def precision_note(traj: Trajectory) -> str:
     """How the muscle arrays of ``traj`` were compared, for messages."""
-    prec = (traj.meta or {}).get("muscle_precision") or {}
-    shown = {k: p for k, p in prec.items() if p}
-    if not shown:
-        return ""
+    shown = {k: p for k, p in ((traj.meta or {}).get("muscle_precision") or {}).items() if p}
     return "; muscle arrays at their stored precision " + ", ".join(
-        f"{k} {p:g}" for k, p in shown.items())
+        f"{k} {p:g}" for k, p in shown.items()) if shown else ""

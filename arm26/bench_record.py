@@ -208,9 +208,8 @@ def block_sizes(trajs, model) -> dict[str, float]:
     import zstandard
 
     from .recording import codec, predict, viewing
-    from .recording.writer import ZSTD_LEVEL
 
-    compress = zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress
+    compress = zstandard.compress                 # as mcap's Writer compresses a chunk
     consts, viewer = predict.constants(model), viewing.Viewer(model)
     out = dict.fromkeys(("full", "muscle", "state", "tf", "scene", "index"), 0.0)
     for k, traj in enumerate(trajs):

@@ -10,7 +10,6 @@ the episode being written. The file is ``fdatasync``-ed in a background thread a
 from __future__ import annotations
 
 import contextlib
-import functools
 import json
 import math
 import os
@@ -19,11 +18,9 @@ import warnings
 from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import mcap.writer
-import zstandard
 
 from ..model import ArmModel
 from ..trajectory import Trajectory
@@ -50,24 +47,8 @@ from .viewing import Viewer
 
 #: Seconds between the background fdatasyncs (RunWriter's ``sync_interval``).
 SYNC_INTERVAL = 1.0
-#: zstd level of the chunks: mcap 1.6 compresses at zstd's default, 3, and has no parameter
-#: for it; level 1 takes half the time and on the viewing JSON is 17 % smaller.
-ZSTD_LEVEL = 1
-#: Stands in for the ``zstandard`` module in ``mcap.writer`` while :func:`_flush` finishes a
-#: chunk (mcap 1.6 calls ``zstandard.compress(data)``); a compressor per call, so another
-#: thread's Writer at the same moment gets either level, both plain zstd.
-_ZSTD = SimpleNamespace(compress=functools.partial(zstandard.compress, level=ZSTD_LEVEL))
 _fdatasync = getattr(os, "fdatasync", os.fsync)
 _monotonic = time.monotonic
-
-
-def _flush(w: mcap.writer.Writer) -> None:
-    """``w.flush()``, the chunk in progress compressed at :data:`ZSTD_LEVEL`."""
-    mcap.writer.zstandard = _ZSTD
-    try:
-        w.flush()
-    finally:
-        mcap.writer.zstandard = zstandard
 
 
 class RunWriter:
@@ -237,7 +218,7 @@ class RunWriter:
         for chunk in chunks:
             for topic, t, data in chunk:
                 self._mcap.add_message(self._chan[topic], t, data, t, sequence)
-            _flush(self._mcap)
+            self._mcap.flush()
         if self._live:
             self._live.log([m for c in chunks for m in c])
 

@@ -1,6 +1,7 @@
 """Side by side, on the same episodes, in one process: the format-3 recorder
-(tools/recording_v3_baseline.py, before issue 13), the format-4 package (arm26.recording as of
-commit 7a82b64, extracted from git at run time) and the package as it is (format 5).
+(tools/recording_v3_baseline.py, before issue 13), arm26.recording as of a git revision
+(``--baseline``: the format-4 package of commit 7a82b64 by default, or e.g. 16f6213, format 5
+before its simplification; extracted from git at run time) and the package as it is.
 
     python tools/compare_recording.py RUN.mcap [--episodes N] [--fixed-episodes M]
                                       [--baseline REV] [--repeat K]
@@ -101,11 +102,12 @@ def _compare(name, recorders, model, config, trajs, summaries, n_run, repeat, tm
           "read [ms CPU / episode] |")
     print("|---|---|---|---|---|")
     for key, o in out.items():
-        print(f"| format {key[1:]} | {o['MB']:.1f} | {o['kB']:.1f} | {o['write']:.2f} | "
+        print(f"| {key} | {o['MB']:.1f} | {o['kB']:.1f} | {o['write']:.2f} | "
               f"{o['read']:.2f} |")
-    for a, b in (("v5", "v4"), ("v5", "v3")):
-        print(f"| ratio {a[1:]} / {b[1:]} | " + " | ".join(
-            f"{out[a][k] / out[b][k]:.2f}" for k in ("MB", "kB", "write", "read")) + " |")
+    now, *before = reversed(list(out))
+    for b in before:
+        print(f"| ratio {now} / {b} | " + " | ".join(
+            f"{out[now][k] / out[b][k]:.2f}" for k in ("MB", "kB", "write", "read")) + " |")
     return out
 
 
@@ -117,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="episodes of the fixed 1 s set (default 60)")
     p.add_argument("--repeat", type=int, default=3, help="recordings per set (default 3)")
     p.add_argument("--baseline", default=FORMAT_4,
-                   help=f"commit of the format-4 package (default {FORMAT_4})")
+                   help=f"git revision of the package to compare with (default {FORMAT_4}, "
+                        "format 4)")
     args = p.parse_args(argv)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -129,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
                  for e in run.episodes[:n]]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        recorders = {"v3": v3, "v4": baseline(args.baseline, tmp), "v5": v5}
+        recorders = {"format 3": v3, f"at {args.baseline}": baseline(args.baseline, tmp),
+                     "this package": v5}
         for mod in recorders.values():     # warm-up: compile the recorders' kernels
             with mod.RunWriter(tmp / "warm.mcap", run.config, model, overwrite=True) as w:
                 w.write_episode(0, trajs[0], summaries[0])

@@ -1,16 +1,11 @@
 """A Trajectory as one binary message (``/arm26/trajectory``) and back, exactly.
 
-Layout: ``ARM26TRJ``, a little-endian uint32 header length, a JSON header (schema
-``arm26.TrajectoryHeader``), then the columns' bytes. A float64 time series column is one
-pcodec blob of its series one after the other, lossless for every bit pattern (NaN payloads,
-infinities, -0.0, denormals). What it holds: for hand, hand_vel, tau the int64 difference
-between their ordered bits and those of their prediction from q, qd, qdd (``"predictor"``: the
-name), for q and qd the same against y[i-1] plus the integral of qd, qdd over the sample
-(``"predictor": "integral"``, decoded sample by sample; predict.py), a few bits per value; the
-muscle arrays of a "viewing" message round(x 10^d) as int64 (``"decimals"``), read back as the
-value their decimal text parses to; the rest the values (qdd, t with pcodec's 3rd- and
-4th-order differences). Other arrays (u, u0) are stored raw. A CRC-32 of the decoded arrays
-guards the decoding.
+``ARM26TRJ``, a little-endian uint32 header length, a JSON header (schema
+``arm26.TrajectoryHeader``), then the columns: float64 time series as pcodec blobs (lossless
+for every bit pattern), the others raw. hand, hand_vel, tau are stored as residuals against
+their prediction from q, qd, qdd, q and qd against the integral of their derivative
+(predict.py), the muscle arrays of a "viewing" message as round(x 10^d); a CRC-32 of the
+decoded arrays guards the decoding (docs/recording.md, "The trajectory message").
 """
 
 from __future__ import annotations

@@ -168,7 +168,7 @@ def foxglove_schema(name: str) -> dict:
 
 #: The JSON header of a trajectory message (codec.py); Python reads it, not Foxglove.
 TRAJECTORY_FIELDS: dict = {
-    "version": ("integer", "4 or 5"), "index": ("integer", "episode"), "n": ("integer", "samples"),
+    "version": ("integer", "5"), "index": ("integer", "episode"), "n": ("integer", "samples"),
     "time": ("string", "'implicit' (t = i sample_dt, not stored) or 'column'"),
     "muscle_every": ("integer", "row step of the muscle arrays"), "muscle_rows": ("integer", ""),
     "muscles": ("string", "muscle_series: 'viewing' or 'exact'"),

@@ -237,17 +237,26 @@ def verify(run, episodes: list[int], tolerance: float, out=None) -> bool:
     Every stored array is compared (:func:`arm26.recording.compare_trajectories`): q, qd, qdd,
     hand, hand_vel, tau at every sample, the muscle arrays at their stored rows (exactly, or
     to their stored precision in a "viewing" file), u; the number of samples and the status
-    must be equal.
+    must be equal. An episode whose stored bytes are damaged (its chunk fails its checksum) is
+    reported as such and the others are still checked.
     """
     out = out or sys.stdout
-    from .recording import array_differences, compare_trajectories, resimulate
+    from .recording import RecordingError, array_differences, compare_trajectories, resimulate
 
     model = run.model()
     ok = True
     precision: dict[str, float | None] = {}
     per_array: dict[str, float] = {}     # largest |difference| of each array over the episodes
+    damaged: list[int] = []
     for i in episodes:
-        traj = run.trajectory(i)
+        try:
+            traj = run.trajectory(i)
+        except RecordingError as exc:    # one damaged chunk: say so, check the rest
+            damaged.append(i)
+            ok = False
+            print(f"episode {i:>5}: DAMAGED, not verified", file=out)
+            print(f"replay: {exc}", file=sys.stderr)
+            continue
         fresh = resimulate(model, traj)
         diff, where = compare_trajectories(traj, fresh)
         diffs = array_differences(traj, fresh)
@@ -284,6 +293,8 @@ def verify(run, episodes: list[int], tolerance: float, out=None) -> bool:
         note = (f"; muscle arrays of this muscle_series='viewing' file compared at the viewing "
                 f"precision, half a unit of the last decimal shown: {shown}"
                 + (f"; {', '.join(missing)} not recorded" if missing else ""))
+    if damaged:
+        note += f"; damaged, not verified: episode(s) {', '.join(map(str, damaged))}"
     print(f"verify: {'all ' + str(len(episodes)) + ' episode(s) match' if ok else 'FAILED'} "
           f"(tolerance {tolerance:g}{note})", file=out)
     return ok

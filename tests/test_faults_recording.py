@@ -9,8 +9,8 @@ intact prefix or refuse with a message (no traceback, the file left as it was).
 Only public interfaces: ``RunWriter`` (through ``run_experiment``), ``read_run(path)``,
 ``run.episodes``, ``run.trajectory(i)`` and the command lines. The old reader
 (``arm26/recording.py``) named the damaged chunk's byte offset, not the episode; the recording
-package of issue 13 names it. Still xfail (strict=False): replay --verify going on with the
-intact episodes after a damaged one.
+package of issue 13 names it, and ``replay --verify`` reports a damaged episode and goes on
+with the intact ones after it.
 """
 
 from __future__ import annotations
@@ -25,10 +25,6 @@ import pytest
 from _faultkit import env
 
 from arm26.recording import RecordingError, RunWriter, read_run
-
-REPLAY_GOES_ON = pytest.mark.xfail(
-    strict=False, reason="python -m arm26.replay --verify stops at the first damaged episode "
-    "(it names it) instead of going on with the intact ones after it")
 
 
 @pytest.fixture(scope="module")
@@ -166,13 +162,14 @@ def test_replay_verify_of_a_damaged_file_refuses_with_a_message(recorded, tmp_pa
             assert ln.endswith("ok") != ln.startswith("episode     4"), ln
 
 
-@REPLAY_GOES_ON
 def test_replay_verify_names_the_damaged_episode_and_checks_the_rest(recorded, tmp_path):
     path = _damaged(recorded, tmp_path, [("flip", _middle_of(recorded, 4))])
     proc = _cli("arm26.replay", str(path), "--verify")
-    assert proc.returncode != 0 and "episode 4" in proc.stderr + proc.stdout
-    for i in (5, 6, 7):
+    assert proc.returncode != 0 and "episode 4: damaged" in proc.stderr
+    assert "episode     4: DAMAGED" in proc.stdout
+    for i in (0, 1, 2, 3, 5, 6, 7):
         assert f"episode {i:>5}: max |difference| = 0" in proc.stdout
+    assert "FAILED" in proc.stdout and "damaged, not verified: episode(s) 4" in proc.stdout
 
 
 @pytest.mark.parametrize("where", ["episode", "summary section"])

@@ -495,6 +495,27 @@ def _wrap_circle(x0, y0, x1, y1, has_side, sx, sy, radius):
     return radius * abs(arc), t0x, t0y, t1x, t1y
 
 
+@_inline
+def _in_frame(gw, ox, ogp, ogm):
+    """The point at gw[ox:ox + 3] in the frame of the geom at (gw[ogp:ogp + 3], row-major
+    gw[ogm:ogm + 9]): gmat^T (x - gpos)."""
+    u0 = gw[ox + 0] - gw[ogp + 0]
+    u1 = gw[ox + 1] - gw[ogp + 1]
+    u2 = gw[ox + 2] - gw[ogp + 2]
+    return (u0 * gw[ogm + 0] + u1 * gw[ogm + 3] + u2 * gw[ogm + 6],
+            u0 * gw[ogm + 1] + u1 * gw[ogm + 4] + u2 * gw[ogm + 7],
+            u0 * gw[ogm + 2] + u1 * gw[ogm + 5] + u2 * gw[ogm + 8])
+
+
+@_inline
+def _to_world(gw, ogp, ogm, c0, c1, c2):
+    """The point c of the geom's frame in the world: gpos + gmat c (the inverse of
+    _in_frame)."""
+    return (gw[ogp + 0] + gw[ogm + 0] * c0 + gw[ogm + 1] * c1 + gw[ogm + 2] * c2,
+            gw[ogp + 1] + gw[ogm + 3] * c0 + gw[ogm + 4] * c1 + gw[ogm + 5] * c2,
+            gw[ogp + 2] + gw[ogm + 6] * c0 + gw[ogm + 7] * c1 + gw[ogm + 8] * c2)
+
+
 @_njit
 def _wrap(gw, ox0, ox1, ogp, ogm, radius, cylinder, has_side, oside):
     """Wrap of the straight path x0 -> x1 around a sphere / cylinder with frame (gpos, gmat)
@@ -502,18 +523,8 @@ def _wrap(gw, ox0, ox1, ogp, ogm, radius, cylinder, has_side, oside):
     row-major) -> (wrapped length or -1, the two tangent points in the world (6 scalars)). A
     side site must be outside the geom (inside wraps are the MuJoCo path's: geometry_model)."""
     # end points in the geom's frame
-    u0 = gw[ox0 + 0] - gw[ogp + 0]
-    u1 = gw[ox0 + 1] - gw[ogp + 1]
-    u2 = gw[ox0 + 2] - gw[ogp + 2]
-    a0 = u0 * gw[ogm + 0] + u1 * gw[ogm + 3] + u2 * gw[ogm + 6]
-    a1 = u0 * gw[ogm + 1] + u1 * gw[ogm + 4] + u2 * gw[ogm + 7]
-    a2 = u0 * gw[ogm + 2] + u1 * gw[ogm + 5] + u2 * gw[ogm + 8]
-    u0 = gw[ox1 + 0] - gw[ogp + 0]
-    u1 = gw[ox1 + 1] - gw[ogp + 1]
-    u2 = gw[ox1 + 2] - gw[ogp + 2]
-    b0 = u0 * gw[ogm + 0] + u1 * gw[ogm + 3] + u2 * gw[ogm + 6]
-    b1 = u0 * gw[ogm + 1] + u1 * gw[ogm + 4] + u2 * gw[ogm + 7]
-    b2 = u0 * gw[ogm + 2] + u1 * gw[ogm + 5] + u2 * gw[ogm + 8]
+    a0, a1, a2 = _in_frame(gw, ox0, ogp, ogm)
+    b0, b1, b2 = _in_frame(gw, ox1, ogp, ogm)
     sqa = a0 * a0 + a1 * a1 + a2 * a2
     sqb = b0 * b0 + b1 * b1 + b2 * b2
     nil = (-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -552,12 +563,7 @@ def _wrap(gw, ox0, ox1, ogp, ogm, radius, cylinder, has_side, oside):
         f0, f1, f2 = f0 / nf, f1 / nf, f2 / nf
     sx = sy = 0.0
     if has_side:
-        u0 = gw[oside + 0] - gw[ogp + 0]
-        u1 = gw[oside + 1] - gw[ogp + 1]
-        u2 = gw[oside + 2] - gw[ogp + 2]
-        s0 = u0 * gw[ogm + 0] + u1 * gw[ogm + 3] + u2 * gw[ogm + 6]
-        s1 = u0 * gw[ogm + 1] + u1 * gw[ogm + 4] + u2 * gw[ogm + 7]
-        s2 = u0 * gw[ogm + 2] + u1 * gw[ogm + 5] + u2 * gw[ogm + 8]
+        s0, s1, s2 = _in_frame(gw, oside, ogp, ogm)
         # only the direction of the side site in the plane matters (MuJoCo projects it onto
         # the circle; the side tests below are invariant to its distance)
         sx = s0 * e0 + s1 * e1 + s2 * e2
@@ -590,13 +596,9 @@ def _wrap(gw, ox0, ox1, ogp, ogm, radius, cylinder, has_side, oside):
         d2 = a2 + (b2 - a2) * (L0 + wlen) / tot
         h = abs(d2 - c2)
         wlen = math.sqrt(wlen * wlen + h * h)
-    return (wlen,
-            gw[ogp + 0] + gw[ogm + 0] * c0 + gw[ogm + 1] * c1 + gw[ogm + 2] * c2,
-            gw[ogp + 1] + gw[ogm + 3] * c0 + gw[ogm + 4] * c1 + gw[ogm + 5] * c2,
-            gw[ogp + 2] + gw[ogm + 6] * c0 + gw[ogm + 7] * c1 + gw[ogm + 8] * c2,
-            gw[ogp + 0] + gw[ogm + 0] * d0 + gw[ogm + 1] * d1 + gw[ogm + 2] * d2,
-            gw[ogp + 1] + gw[ogm + 3] * d0 + gw[ogm + 4] * d1 + gw[ogm + 5] * d2,
-            gw[ogp + 2] + gw[ogm + 6] * d0 + gw[ogm + 7] * d1 + gw[ogm + 8] * d2)
+    w0, w1, w2 = _to_world(gw, ogp, ogm, c0, c1, c2)
+    v0, v1, v2 = _to_world(gw, ogp, ogm, d0, d1, d2)
+    return wlen, w0, w1, w2, v0, v1, v2
 
 
 # ---------------------------------------------------------------------------------------------

@@ -986,7 +986,8 @@ def rest_posture(model: ArmModel, u, *, q_init=None, options: RestOptions | None
     U = _check_u(model, u)
     qi = None if q_init is None else np.asarray(q_init, float).reshape(1, 2)
     out = _solve_rows(model, U, qi, options)
-    # the row of rest_postures(...)[0], without building the batch first
+    # the row of rest_postures(...)[0], without building the batch first: the fields written
+    # out for one row (building them once for both paths measured +17 us, a third of this call)
     eig = out["EIG"][0]
     status = int(out["STATUS"][0])
     l_ce = out["LCE"][0]

@@ -494,7 +494,7 @@ def run_job(job: dict, progress: Callable | None = None) -> dict:
             batch_size=job["batch_size"], cost_options=job.get("cost_options"), path=path,
             resume=path if path is not None and Path(path).exists() else None,
             constraint=job.get("constraint") or "task",
-            tol=job.get("tol") or 0.005,
+            tol=job.get("tol") or DEFAULTS["tol"],
             ard=DEFAULTS["ard"] if job.get("ard") is None else bool(job["ard"]),
             min_distance=job.get("min_distance") or 0.0)
     stem = result.path.resolve().with_suffix("")

@@ -99,6 +99,10 @@ DEFAULT_MIN_DISTANCE = 0.01
 #: Measured on the nine costs (task mode, seed 0, 610 episodes, docs/optim.md "Is the optimum
 #: found?"): better for six, within 5 % of the best known J_opt for 7 of 9 against 5 of 9.
 DEFAULT_ARD = True
+#: SLSQP's ftol in the constrained acquisition polish of a task-mode BO run
+#: (optim.BayesianOptimizer's ``polish_ftol``); runs recorded without the key used 1e-9.
+DEFAULT_POLISH_FTOL = 1e-9
+_OLD_POLISH_FTOL = 1e-9
 #: Default number of points per random-search ask (one simulate_batch call each).
 RANDOM_CHUNK = 10
 #: Number of best episodes whose trajectories the result keeps (five best hand paths).
@@ -318,6 +322,13 @@ def _check_distance(name: str, value: Any) -> float:
     return float(value)
 
 
+def _check_ftol(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating) or not (
+            math.isfinite(value) and value > 0):
+        raise ValueError(f"polish_ftol must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
 def _check_sim(sim: Mapping[str, Any] | None) -> dict:
     sim = dict(sim or {})
     unknown = sorted(set(sim) - set(_SIM_KEYS))
@@ -360,7 +371,8 @@ def _constraint_config(constraint: str, tol: float, pool: int, transform: str = 
 def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: int,
                  n_init: int, beta: float, restarts: int, seed: int, duration: float | None,
                  batch_size: int, chunk: int, sim: dict, cost_options: dict,
-                 constraint: dict, ard: bool = False, min_distance: float = 0.0) -> dict:
+                 constraint: dict, ard: bool = False, min_distance: float = 0.0,
+                 polish_ftol: float = _OLD_POLISH_FTOL) -> dict:
     settings: dict[str, Any] = {"seed": seed}
     if optimizer == "bo":
         settings.update(beta=beta, n_init=n_init, restarts=restarts, batch_size=batch_size)
@@ -369,6 +381,8 @@ def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: 
             settings["ard"] = True
         if min_distance > 0.0:
             settings["min_distance"] = min_distance
+        if constraint["mode"] == "task" and polish_ftol != _OLD_POLISH_FTOL:
+            settings["polish_ftol"] = polish_ftol
     else:
         settings.update(chunk=chunk)
     return {
@@ -410,6 +424,7 @@ def _make_optimizer(config: dict, n_muscles: int, tc=None):
                                        n_init=s["n_init"], restarts=s["restarts"],
                                        ard=s.get("ard", False),
                                        min_distance=s.get("min_distance", 0.0),
+                                       polish_ftol=s.get("polish_ftol", _OLD_POLISH_FTOL),
                                        constraints=cons)
     return optim.RandomSearch(bounds, seed=s["seed"], constraints=cons)
 
@@ -843,6 +858,7 @@ def run_experiment(
     transform: str = "log",
     ard: bool = DEFAULT_ARD,
     min_distance: float = DEFAULT_MIN_DISTANCE,
+    polish_ftol: float = DEFAULT_POLISH_FTOL,
 ) -> RunResult:
     """Run one optimisation (module docstring) and record it; returns a :class:`RunResult`.
 
@@ -859,6 +875,8 @@ def run_experiment(
             one.
         min_distance: BO only: no proposal closer than this (Euclidean, in u) to an episode
             already run (default 0.01; 0: the paper's algorithm, which repeats its incumbent).
+        polish_ftol: BO in task mode: SLSQP's ftol when it polishes the acquisition's best
+            starts under the constraint (docs/optim.md).
         seed: seeds the optimiser (the simulations are deterministic).
         duration: None (free: each movement runs until rest) or a fixed duration [s].
         out_dir: folder of the run file, named by :func:`default_stem` (unless ``path``).
@@ -902,7 +920,8 @@ def run_experiment(
                           duration, batch_size, chunk, _check_sim(sim), dict(cost_options or {}),
                           _constraint_config(constraint, tol, pool, transform),
                           ard=_check_bool("ard", ard),
-                          min_distance=_check_distance("min_distance", min_distance))
+                          min_distance=_check_distance("min_distance", min_distance),
+                          polish_ftol=_check_ftol(polish_ftol))
     json.loads(_dumps(config))  # JSON-able, else TypeError now rather than mid-run
     if resume is not None:
         return _execute(model, task, config, Path(resume), progress, fsync, resume=True)

@@ -37,6 +37,8 @@ from optim.random_search import BoxOptimizer, _validate_q, validate_constraints
 __all__ = ["BayesianOptimizer", "penalised_values"]
 
 _LIES = ("max", "min", "mean", "believer")
+#: SLSQP's ftol in the constrained polish (BayesianOptimizer's ``polish_ftol``).
+POLISH_FTOL = 1e-9
 _CONTROLLER = None  # threadpoolctl controller, created on first use (a few ms), then ~5 us a use
 
 
@@ -111,6 +113,9 @@ class BayesianOptimizer(BoxOptimizer):
         (default: the box only, exactly the unconstrained optimiser).
     polish:
         With constraints: how many of the best starts (by acquisition value) SLSQP polishes.
+    polish_ftol:
+        With constraints: SLSQP's ``ftol`` in the polish (on the acquisition scaled to unit
+        curvature, :func:`optim.acquisition.maximize_constrained`).
     min_distance:
         Smallest distance (Euclidean, in unit coordinates of the box) of a proposal from every
         told or pending point; 0 (default, the paper's algorithm) allows repeats.  A function
@@ -138,11 +143,17 @@ class BayesianOptimizer(BoxOptimizer):
         blas_threads: int | None = 1,
         constraints: Constraints | None = None,
         polish: int = 4,
+        polish_ftol: float = POLISH_FTOL,
         min_distance: float = 0.0,
     ) -> None:
         super().__init__(bounds, seed)
         self.constraints = validate_constraints(constraints)
         self.polish = _positive_int("polish", polish)
+        if isinstance(polish_ftol, bool) or not (
+            isinstance(polish_ftol, (int, float)) and math.isfinite(polish_ftol) and polish_ftol > 0
+        ):
+            raise ValueError(f"polish_ftol must be a finite number > 0, got {polish_ftol!r}")
+        self.polish_ftol = float(polish_ftol)
         if (
             isinstance(beta, bool)
             or not isinstance(beta, (int, float))
@@ -333,6 +344,7 @@ class BayesianOptimizer(BoxOptimizer):
             )
         res = maximize_constrained(
             lambda u, order: acq(u, order), self._unit_constraints, starts, polish=self.polish,
+            ftol=self.polish_ftol,
             admissible=admissible,
         )
         if res is None:  # every start repeats a told point: the best admissible fresh draw
@@ -403,7 +415,8 @@ class BayesianOptimizer(BoxOptimizer):
             gp_cache_rows=self.gp.cache_size_,
         )
         if self.constraints is not None:
-            st.update(constraints=self.constraints.name, polish=self.polish)
+            st.update(constraints=self.constraints.name, polish=self.polish,
+                      polish_ftol=self.polish_ftol)
         return st
 
     @classmethod
@@ -429,6 +442,8 @@ class BayesianOptimizer(BoxOptimizer):
             blas_threads=state["blas_threads"],
             constraints=constraints,
             polish=state.get("polish", 4),
+            # states written before the option existed polished with ftol 1e-9
+            polish_ftol=state.get("polish_ftol", 1e-9),
             min_distance=state.get("min_distance", 0.0),
         )
         opt._restore_base(state)

@@ -8,7 +8,7 @@ import signal
 import numpy as np
 import pytest
 
-from arm26.experiment import ExperimentInterrupted, Progress, run_experiment
+from arm26.experiment import ExperimentInterrupted, Progress, resume_experiment, run_experiment
 from arm26.recording import read_run
 from arm26.rest import rest_postures
 from arm26.run import main
@@ -66,6 +66,18 @@ def test_objective_is_j_opt_told_as_its_log(task_run):
     assert not task_run.penalised[task_run.best_index]
 
 
+def test_polish_ftol_recorded_only_when_not_the_old_default(default_model, tmp_path,
+                                                           task_run):
+    """The SLSQP ftol of the constrained polish: runs with 1e-9 (every run before the option)
+    keep their configuration; another value is recorded and a resume keeps using it."""
+    assert "polish_ftol" not in task_run.config["optimizer_settings"]
+    loose = _run(default_model, tmp_path / "loose", iters=2, polish_ftol=1e-4)
+    assert loose.config["optimizer_settings"]["polish_ftol"] == 1e-4
+    short = _run(default_model, tmp_path / "short", iters=1, polish_ftol=1e-4)
+    again = resume_experiment(short.path, iters=2, fsync=False)
+    np.testing.assert_array_equal(again.U, loose.U)
+
+
 def test_resume_gives_the_same_run(default_model, tmp_path, task_run):
     def ctrl_c(p: Progress) -> None:
         if p.done == 4:
@@ -105,7 +117,8 @@ def test_unreachable_target_names_the_reachable_range(default_model, tmp_path):
 
 @pytest.mark.parametrize("kw, match", [({"tol": 0.0}, "tol must be a positive"),
                                        ({"tol": float("nan")}, "tol must be a positive"),
-                                       ({"constraint": "bar"}, "constraint must be one of")])
+                                       ({"constraint": "bar"}, "constraint must be one of"),
+                                       ({"polish_ftol": 0.0}, "polish_ftol must be")])
 def test_bad_constraint_arguments(default_model, tmp_path, kw, match):
     with pytest.raises(ValueError, match=match):
         _run(default_model, tmp_path, **kw)

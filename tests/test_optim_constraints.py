@@ -10,6 +10,7 @@ rng seed 12345); ``test_band_optimum_recomputed`` (slow) repeats that search.
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -347,6 +348,24 @@ def test_constraints_refuse_non_callables():
         RandomSearch(UNIT6, constraints=_good_fun)
     with pytest.raises(ValueError, match="polish"):
         BayesianOptimizer(UNIT6, constraints=band6(), polish=0)
+    for bad in (0.0, -1e-7, math.nan, True):
+        with pytest.raises(ValueError, match="polish_ftol"):
+            BayesianOptimizer(UNIT6, constraints=band6(), polish_ftol=bad)
+
+
+def test_polish_ftol_is_used_and_kept_in_the_state():
+    """A looser SLSQP ftol changes the polish, is kept by state()/from_state(), and a state
+    without the key (written before it existed) is read as the old 1e-9."""
+    a = _run(BayesianOptimizer(UNIT6, seed=5, constraints=band6()), 14)
+    b = _run(BayesianOptimizer(UNIT6, seed=5, constraints=band6(), polish_ftol=1e-4), 14)
+    assert not np.array_equal(a, b)
+    bo = BayesianOptimizer(UNIT6, seed=5, constraints=band6(), polish_ftol=1e-4)
+    _run(bo, 12)
+    state = json.loads(json.dumps(bo.state()))
+    assert state["polish_ftol"] == 1e-4
+    assert BayesianOptimizer.from_state(state, constraints=band6()).polish_ftol == 1e-4
+    del state["polish_ftol"]
+    assert BayesianOptimizer.from_state(state, constraints=band6()).polish_ftol == 1e-9
 
 
 @pytest.mark.parametrize(

@@ -9,7 +9,11 @@ these machines are shared and noisy:
   is adaptive (docs/simulation.md), so its unit of work is one *evaluation* (MuJoCo position,
   velocity and acceleration stages plus the muscle kernel), the work of one Euler ``mj_step``;
   an accepted Dormand-Prince step costs six, an RK4 ``mj_step`` four. Targets (issue 2): one
-  episode <= 2.5x and a batch of 64 <= 1.3x bare ``mj_step`` per evaluation.
+  episode <= 2.5x and a batch of 64 <= 1.3x bare ``mj_step`` per evaluation (one episode:
+  ``threads=1``, the sequential loop). Then the pipelined episode (``threads=2``: samples
+  evaluated on a second thread) against the sequential one, wall time, interleaved repeats;
+  ``--recording RUN.mcap --first N``: the same on the stimulations of a recorded run, with
+  its settings (the machine's load average is printed: the second thread needs a free core).
 * ``bo``: milliseconds per Bayesian-optimisation iteration against scikit-learn
   (arm26/bench_bo.py).
 * ``record``: recording overhead and bytes per episode (arm26/bench_record.py).
@@ -53,9 +57,13 @@ def bench_sim(argv: list[str]) -> int:
     ap.add_argument("--duration", type=float, default=1.0, help="episode length [s]")
     ap.add_argument("--repeat", type=int, default=3, help="best of N timings (default 3)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--recording", metavar="RUN.mcap",
+                    help="also time threads=2 against threads=1 on this run's stimulations")
+    ap.add_argument("--first", type=int, default=60,
+                    help="episodes of --recording to time (default 60)")
     args = ap.parse_args(argv)
-    if args.episodes < 1 or args.duration <= 0 or args.repeat < 1:
-        ap.error("--episodes, --duration and --repeat must be positive")
+    if args.episodes < 1 or args.duration <= 0 or args.repeat < 1 or args.first < 1:
+        ap.error("--episodes, --duration, --repeat and --first must be positive")
     model = arm26.load_model(args.model)
     rng = np.random.default_rng(args.seed)
     U = rng.uniform(size=(args.episodes, model.n_muscles))
@@ -73,7 +81,8 @@ def bench_sim(argv: list[str]) -> int:
     n_single = min(8, args.episodes)
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        trs = [arm26.simulate(model, u, duration=args.duration) for u in U[:n_single]]
+        trs = [arm26.simulate(model, u, duration=args.duration, threads=1)
+               for u in U[:n_single]]
         single = min(single, time.perf_counter() - t0)
     evals = sum(t.meta["evaluations"] for t in trs)
     steps = sum(t.meta["steps"] for t in trs)
@@ -117,7 +126,54 @@ def bench_sim(argv: list[str]) -> int:
               f"{('met' if met else 'MISSED') if default else ''}")
     print(f"  simulated time per wall time: single {n_single * args.duration / single:.1f}x, "
           f"batch {args.episodes * args.duration / batch[0][0]:.1f}x real time")
+    print()
+    _print_pipelined(f"{n_single} x {args.duration:g} s episodes above",
+                     *_pipelined_ratio(model, U[:n_single], dict(duration=args.duration),
+                                       args.repeat))
+    if args.recording:
+        from .recording import read_run
+
+        run = read_run(args.recording)
+        U_run = [np.asarray(ep["u"], dtype=float) for ep in run.episodes[:args.first]]
+        kw = dict(run.config.get("sim") or {}, duration=run.config.get("duration"))
+        _print_pipelined(f"first {len(U_run)} episodes of {os.path.basename(args.recording)}",
+                         *_pipelined_ratio(model, U_run, kw, args.repeat))
     return 0 if (ok_single and ok_batch) else 1
+
+
+def _pipelined_ratio(model, U, kw: dict, repeat: int) -> tuple:
+    """Wall times of simulate(threads=1) and (threads=2) over the episodes U, interleaved
+    (alternating which goes first, per episode and repeat): (t1, t2, share of the
+    evaluations that are samples, load averages before and after, pipelined?)."""
+    import arm26
+    from arm26 import sim
+
+    load0 = os.getloadavg() if hasattr(os, "getloadavg") else None
+    t = {1: 0.0, 2: 0.0}
+    rows = evals = 0
+    for r in range(repeat):
+        for i, u in enumerate(U):
+            for threads in ((1, 2) if (i + r) % 2 == 0 else (2, 1)):
+                t0 = time.perf_counter()
+                tr = arm26.simulate(model, u, threads=threads, **kw)
+                t[threads] += time.perf_counter() - t0
+                if threads == 1:
+                    rows, evals = rows + tr.n, evals + tr.meta["evaluations"]
+    load1 = os.getloadavg() if hasattr(os, "getloadavg") else None
+    opts = sim.SimOptions(**{k: v for k, v in kw.items() if k != "duration"})
+    n_rows = sim._Plan(model, kw.get("duration"), opts).n_rows
+    return t[1], t[2], rows / evals, load0, load1, n_rows > sim.PIPELINE_MIN_ROWS
+
+
+def _print_pipelined(label, t1, t2, share, load0, load1, pipelined) -> None:
+    def fmt(load):
+        return "n/a" if load is None else " ".join(f"{x:.2f}" for x in load)
+
+    print(f"  simulate threads=2 (pipelined) / threads=1, {label}:")
+    note = "" if pipelined else "  (episodes too short: not pipelined)"
+    print(f"    wall time ratio {t2 / t1:.3f}  ({t1:.2f} s vs {t2:.2f} s; samples are "
+          f"{100 * share:.0f}% of the evaluations, the bound is {1 - share:.2f}){note}")
+    print(f"    load average before {fmt(load0)}, after {fmt(load1)}")
 
 
 def main(argv: list[str] | None = None) -> int:

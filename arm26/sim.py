@@ -32,6 +32,9 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+import queue
+import threading
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
@@ -435,6 +438,102 @@ def _run_episode(mp, dp, f_pos, f_vel, f_spos, f_svel, f_skip, max_evals, P, u, 
     ist[_ST_STATUS] = _NONFINITE  # evaluation budget exhausted (cannot happen below the cap)
 
 
+# The pipelined episode (simulate(threads=2)): the integrator above, with the evaluations of the
+# sample states (rows >= 1) moved to a second thread. Neither result feeds the integrator, so
+# the main thread only writes each sample's state and step counters to S/SC; the worker thread
+# evaluates the rows in order with its own MjData (the same MuJoCo calls and the same _muscles)
+# and applies the termination and sample-failure rules. nogil: both run while the other does.
+# They call MuJoCo as external symbols, not ctypes arguments: a few microseconds per call from
+# Python instead of ~0.6 ms (_mjc.py).
+_njit_nogil = numba.njit(cache=True, error_model="numpy", nogil=True)
+_x_pos, _x_vel, _x_spos, _x_svel, _x_skip = _mjc.EXTERNAL
+
+
+@_njit_nogil
+def _integrate(mp, dp, max_evals, P, u, y0, ys, K, scratch, tid, aid, cols, ten_len, ten_vel,
+               ten_j, jidx, sens, qpos, qvel, qacc, ctrl, rec, ist, fst, iopt, fopt, S, SC,
+               row_stop, stop):
+    """_run_episode's loop, each sample row >= 1 written out instead of evaluated.
+
+    A sample row r gets S[r] = its state and SC[r] = (accepted steps, rejected steps,
+    evaluations) as _run_episode counts them once that sample is evaluated; the counters and
+    ist[_ST_ROWS]/[_ST_SAMPLE] advance as if it had not ended the episode. The initial state
+    (row 0) is evaluated here as in _run_episode, termination rule included. Returns False
+    after row ``row_stop`` (or a later one) or when ``stop[0]`` is set (the worker ended the
+    episode), True when the integration is over: the last row written (its evaluation always
+    ends the episode), or an integrator failure / the budget (ist[_ST_STATUS] set).
+    """
+    last = iopt[_IO_FIXED] if iopt[_IO_FIXED] >= 0 else iopt[_IO_CAP]
+    while ist[_ST_NEVAL] < max_evals:
+        sample, row = _sampling(ist)
+        if sample and ist[_ST_NEVAL] > 0:
+            for i in range(ys.shape[0]):
+                S[row, i] = ys[i]
+            ist[_ST_NEVAL] += 1
+            ist[_ST_ROWS] = row + 1
+            ist[_ST_SAMPLE] = row
+            SC[row, 0] = ist[_ST_NACC]
+            SC[row, 1] = ist[_ST_NREJ]
+            SC[row, 2] = ist[_ST_NEVAL]
+            if row >= last:
+                return True
+            _next_evaluation(y0, ys, K, qpos, qvel, ist, fst, fopt)
+            if row >= row_stop or stop[0] != 0:
+                return False
+            continue
+        _x_pos(mp, dp)
+        _x_vel(mp, dp)
+        if sample:
+            _x_spos(mp, dp)
+            _x_svel(mp, dp)
+        _muscles(P, u, ys, scratch, tid, aid, cols, ten_len, ten_vel, ten_j, jidx, sens, ctrl,
+                 rec, ist, iopt)
+        _x_skip(mp, dp, _VEL, 1)
+        if _after(P, u, y0, ys, K, scratch, qacc, qpos, qvel, cols, rec, ist, fst, iopt, fopt):
+            return True
+    ist[_ST_STATUS] = _NONFINITE  # evaluation budget exhausted, as in _run_episode
+    return True
+
+
+@_njit_nogil
+def _evaluate_samples(mp, dp, P, u, S, lo, hi, scratch, tid, aid, cols, ten_len, ten_vel, ten_j,
+                      jidx, sens, qpos, qvel, qacc, ctrl, rec, ist, iopt, fopt, stop):
+    """Evaluate the sample rows lo..hi-1 of S in order, as _run_episode and _after do: the
+    row of rec, then the failure and termination rules (ist: this thread's own). Returns True
+    (and sets stop[0]) at the row that ends the episode."""
+    for row in range(lo, hi):
+        ys = S[row]
+        _to_mujoco(ys, qpos, qvel)
+        _x_pos(mp, dp)
+        _x_vel(mp, dp)
+        _x_spos(mp, dp)
+        _x_svel(mp, dp)
+        ist[_ST_MODE] = 1  # so that _sampling(ist) in _muscles gives (True, row)
+        ist[_ST_NEVAL] = 1
+        ist[_ST_SAMPLE] = row - 1
+        _muscles(P, u, ys, scratch, tid, aid, cols, ten_len, ten_vel, ten_j, jidx, sens, ctrl,
+                 rec, ist, iopt)
+        _x_skip(mp, dp, _VEL, 1)
+        # from here as the sample branch of _after
+        failed = ist[_ST_FAIL]
+        ist[_ST_FAIL] = 0
+        rec[row, cols[0]] = row * fopt[_FO_SDT]
+        rec[row, cols[3]] = qacc[0]
+        rec[row, cols[3] + 1] = qacc[1]
+        ist[_ST_ROWS] = row + 1
+        ist[_ST_SAMPLE] = row
+        if failed != 0:
+            ist[_ST_STATUS] = failed
+            stop[0] = 1
+            return True
+        hv = cols[5]
+        if _terminate(row, math.hypot(rec[row, hv], rec[row, hv + 1]), fopt[_FO_THR], ist,
+                      iopt):
+            stop[0] = 1
+            return True
+    return False
+
+
 @_njit
 def _batch_muscles(active, P, U, YS, SCR, tid, aid, cols, ten_len, ten_vel, ten_j, jidx, sens,
                    ctrl, rec, ist, iopt):
@@ -562,6 +661,7 @@ def simulate(
     settle_hold: float = 0.02,
     start_window: float = 0.5,
     muscle_forces: bool = True,
+    threads: int | None = None,
 ) -> Trajectory:
     """Simulate one episode: u steps from the relaxed start's u0 at t = 0 and is held.
 
@@ -572,6 +672,11 @@ def simulate(
             ``settle_hold``) or ``time_cap``; a number of seconds for a fixed duration.
         rtol, timestep, sample_dt, time_cap, settle_speed, settle_hold, start_window,
             muscle_forces: see :class:`SimOptions`.
+        threads: 1 runs the episode in one compiled call on this thread; 2 pipelines it over
+            two threads (the integrator here, the evaluations of the recorded samples and the
+            termination rule on a second thread, docs/simulation.md). The result is the same
+            bit for bit, so it is not recorded. None: ``DEFAULT_THREADS`` (2 when this
+            process may use at least two CPUs, else 1).
 
     Returns:
         The :class:`Trajectory`; its ``status`` is "ok" unless the episode failed or did not
@@ -584,8 +689,14 @@ def simulate(
     if u.ndim != 1:
         raise ValueError(f"simulate takes one stimulation of shape ({model.n_muscles},); "
                          "use simulate_batch for several")
+    if threads is None:
+        threads = DEFAULT_THREADS
+    if isinstance(threads, bool) or threads not in (1, 2):
+        raise ValueError(f"threads must be 1 or 2 (or None: DEFAULT_THREADS), got {threads!r}")
     plan = _plan(model, duration, rtol, timestep, sample_dt, time_cap, settle_speed,
                  settle_hold, start_window, muscle_forces)
+    if threads == 2 and plan.n_rows > PIPELINE_MIN_ROWS:
+        return _simulate_pipelined(plan, u, PIPELINE_CHUNK)
     m = plan.m
     d = mujoco.MjData(m)
     buf = {k: v[0] for k, v in plan.buffers(1).items()}
@@ -596,6 +707,161 @@ def simulate(
                  d.ten_length, d.ten_velocity, d.ten_J, plan.jidx, d.sensordata, d.qpos, d.qvel,
                  d.qacc, d.ctrl, buf["rec"], buf["ist"], buf["fst"], plan.iopt, plan.fopt)
     return plan.trajectory(u, buf["rec"], buf["ist"])
+
+
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
+
+
+#: :func:`simulate`'s ``threads`` when not given: 2 (pipelined) when this process may use two
+#: or more CPUs. A process that runs beside others of its own kind (``run --jobs``, ``paper
+#: --jobs``: one per core) sets 1 here, since two threads each would only contend.
+DEFAULT_THREADS = 2 if _cpus() >= 2 else 1
+#: Sample rows per hand-off of the pipelined episode (docs/simulation.md: the measurement).
+PIPELINE_CHUNK = 32
+#: Episodes of at most this many sample rows (fixed duration or time cap) are not pipelined:
+#: a chunk or two leave nothing to overlap.
+PIPELINE_MIN_ROWS = 64
+
+
+class _Worker:
+    """A thread that runs one job at a time (the sample side of pipelined episodes).
+
+    Starting a thread per episode costs about a millisecond on a busy 2-core machine (measured;
+    an episode takes 10-200 ms), so one thread per process is kept and reused.
+    """
+
+    def __init__(self) -> None:
+        self.busy = threading.Lock()
+        self.jobs: queue.SimpleQueue = queue.SimpleQueue()
+        threading.Thread(target=self._loop, name="arm26-simulate-samples", daemon=True).start()
+
+    def _loop(self) -> None:
+        while True:
+            job, finished = self.jobs.get()
+            try:
+                job()
+            finally:
+                finished.set()
+
+    def run(self, job) -> threading.Event:
+        """Run job() on this thread if it is idle, else on a new one; the Event is set when
+        job has returned."""
+        finished = threading.Event()
+        if self.busy.acquire(blocking=False):
+            def release(job=job) -> None:
+                try:
+                    job()
+                finally:
+                    self.busy.release()
+            self.jobs.put((release, finished))
+        else:  # another thread's pipelined episode is using it
+            def once() -> None:
+                try:
+                    job()
+                finally:
+                    finished.set()
+            threading.Thread(target=once, name="arm26-simulate-samples", daemon=True).start()
+        return finished
+
+
+_WORKER: _Worker | None = None
+_WORKER_LOCK = threading.Lock()
+
+
+def _sample_worker() -> _Worker:
+    global _WORKER
+    with _WORKER_LOCK:
+        if _WORKER is None:
+            _WORKER = _Worker()
+        return _WORKER
+
+
+def _forget_worker() -> None:  # a forked child has none of its parent's threads
+    global _WORKER, _WORKER_LOCK
+    _WORKER, _WORKER_LOCK = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_worker)
+
+
+def _simulate_pipelined(plan: _Plan, u: np.ndarray, chunk: int) -> Trajectory:
+    """simulate(threads=2): the same episode, its sample rows evaluated on a second thread.
+
+    This thread runs _integrate ``chunk`` sample rows at a time and passes each chunk's end
+    to the worker, which evaluates the rows with its own MjData (warm start disabled: an
+    evaluation depends on qpos, qvel and ctrl only) and decides termination and sample
+    failures in row order; the integrator stops after its current chunk once the worker has
+    ended the episode (stop[0]), and what it computed past the ending row is discarded.
+    """
+    m = plan.m
+    d = mujoco.MjData(m)
+    buf = {k: v[0] for k, v in plan.buffers(1).items()}
+    d.qpos[:] = buf["YS"][:2]
+    d.qvel[:] = buf["YS"][2:4]
+    rec, ist = buf["rec"], buf["ist"]
+    S = np.zeros((plan.n_rows, plan.nx))
+    SC = np.zeros((plan.n_rows, 3), dtype=np.int64)
+    stop = np.zeros(1, dtype=np.int64)
+    wist = np.zeros(_NIST, dtype=np.int64)  # the worker's episode state
+    todo: queue.SimpleQueue = queue.SimpleQueue()
+    errors: list[BaseException] = []
+
+    def work() -> None:  # its MjData is made here, while the first chunk is integrated
+        try:
+            dw = mujoco.MjData(m)
+            wscr = np.zeros_like(buf["SCR"])
+            lo = 1
+            while (hi := todo.get()) is not None:
+                if lo == 1:  # the termination rule's state after row 0 (done by the integrator)
+                    wist[_ST_STARTED] = ist[_ST_STARTED]
+                    wist[_ST_BELOW] = ist[_ST_BELOW]
+                if hi > lo and _evaluate_samples(
+                        m._address, dw._address, plan.P, u, S, lo, hi, wscr, plan.tid, plan.aid,
+                        plan.cols, dw.ten_length, dw.ten_velocity, dw.ten_J, plan.jidx,
+                        dw.sensordata, dw.qpos, dw.qvel, dw.qacc, dw.ctrl, rec, wist, plan.iopt,
+                        plan.fopt, stop):
+                    return
+                lo = max(lo, hi)
+        except BaseException as exc:  # pragma: no cover - re-raised below, never swallowed
+            errors.append(exc)
+            stop[0] = 1
+
+    finished = _sample_worker().run(work)
+    try:
+        last = plan.n_rows - 1  # the fixed duration's or the time cap's row
+        row_stop = min(chunk, max(1, last // 2))  # the first call also evaluates row 0
+        while True:
+            ended = _integrate(m._address, d._address, plan.max_evals, plan.P, u, buf["Y0"],
+                               buf["YS"], buf["K"], buf["SCR"], plan.tid, plan.aid, plan.cols,
+                               d.ten_length, d.ten_velocity, d.ten_J, plan.jidx, d.sensordata,
+                               d.qpos, d.qvel, d.qacc, d.ctrl, rec, ist, buf["fst"], plan.iopt,
+                               plan.fopt, S, SC, row_stop, stop)
+            todo.put(int(ist[_ST_ROWS]))  # rows 1 .. ROWS-1 are written
+            if ended or stop[0]:
+                break
+            row = int(ist[_ST_ROWS]) - 1
+            # halve the chunks towards the last possible row: the worker's share of the last
+            # chunk is time this thread waits
+            row_stop = row + min(chunk, max(1, (last - row) // 2))
+    finally:
+        todo.put(None)
+        finished.wait()
+    if errors:  # pragma: no cover
+        raise errors[0]
+    if wist[_ST_STATUS] != _RUNNING:  # a sample ended it: the counters as at that sample
+        r = int(wist[_ST_ROWS]) - 1
+        ist[_ST_STATUS] = wist[_ST_STATUS]
+        ist[_ST_SETTLE_ROW] = wist[_ST_SETTLE_ROW]
+        ist[_ST_ROWS] = r + 1
+        ist[_ST_NACC], ist[_ST_NREJ], ist[_ST_NEVAL] = SC[r]
+    elif ist[_ST_STATUS] == _RUNNING:  # pragma: no cover - its last row always ends it
+        raise RuntimeError("pipelined episode ended without a status")
+    return plan.trajectory(u, rec, ist)
 
 
 def simulate_batch(

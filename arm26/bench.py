@@ -148,6 +148,8 @@ def _pipelined_ratio(model, U, kw: dict, repeat: int) -> tuple:
     import arm26
     from arm26 import sim
 
+    for threads in (1, 2):  # compile / load both paths' kernels first
+        arm26.simulate(model, U[0], threads=threads, **kw)
     load0 = os.getloadavg() if hasattr(os, "getloadavg") else None
     t = {1: 0.0, 2: 0.0}
     rows = evals = 0

@@ -21,11 +21,14 @@ evaluated like any other state (muscle forces, MuJoCo's forward dynamics); a ste
 states leave the physical range is retried with a smaller step.
 
 ``simulate`` runs one episode in a single compiled call (MuJoCo's C API through ctypes, see
-``_mjc.py``); ``simulate_batch`` advances all episodes in lockstep, one evaluation per episode per
-iteration, through ``mujoco.batch.Batch`` (``forward(stage=VEL)``, the muscle kernel, then a
-``step`` that continues from those stages and supplies qacc) with the same per-episode kernels,
-so both give the same trajectories bit for bit. Failures (non-finite or non-physical states)
-end an episode with a status, never an exception.
+``_mjc.py``), or (``threads=2``, the default on two or more cores) pipelined: this thread
+integrates while a second one evaluates the samples and applies the termination rule, with the
+same results bit for bit (docs/simulation.md); ``simulate_batch`` advances all episodes in
+lockstep, one evaluation per episode per iteration, through ``mujoco.batch.Batch``
+(``forward(stage=VEL)``, the muscle kernel, then a ``step`` that continues from those stages
+and supplies qacc) with the same per-episode kernels, so both give the same trajectories bit
+for bit. Failures (non-finite or non-physical states) end an episode with a status, never an
+exception.
 """
 
 from __future__ import annotations
@@ -721,7 +724,7 @@ def _cpus() -> int:
 #: --jobs``: one per core) sets 1 here, since two threads each would only contend.
 DEFAULT_THREADS = 2 if _cpus() >= 2 else 1
 #: Sample rows per hand-off of the pipelined episode (docs/simulation.md: the measurement).
-PIPELINE_CHUNK = 32
+PIPELINE_CHUNK = 64
 #: Episodes of at most this many sample rows (fixed duration or time cap) are not pipelined:
 #: a chunk or two leave nothing to overlap.
 PIPELINE_MIN_ROWS = 64

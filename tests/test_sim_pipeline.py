@@ -254,3 +254,11 @@ def test_pipelined_in_a_forked_child(default_model, pipelined):
         os.waitpid(pid, 0)
         pytest.fail("the pipelined episode in the forked child did not finish")
     assert os.waitstatus_to_exitcode(done[1]) == 0
+
+
+def test_pipeline_constants_are_what_the_docs_say():
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "simulation.md").read_text()
+    assert f"`sim.PIPELINE_CHUNK` = {sim.PIPELINE_CHUNK}" in doc
+    assert f"`sim.PIPELINE_MIN_ROWS` = {sim.PIPELINE_MIN_ROWS}" in doc

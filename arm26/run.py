@@ -412,13 +412,15 @@ def _init_worker(queue, cancel) -> None:
     """Worker start: the progress queue and the cancel event; Ctrl-C is ignored between runs
     (run_experiment handles it during a run: it stops after the episode in flight). Episodes
     run on one thread here: the worker processes already share the cores, a second thread
-    per episode would only contend (simulate's ``threads``; the same results either way)."""
+    per episode would only contend (simulate's ``threads``, simulate_batch's ``nthread``; the
+    same results either way)."""
     global _QUEUE, _CANCEL
     _QUEUE, _CANCEL = queue, cancel
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from . import sim
 
     sim.DEFAULT_THREADS = 1
+    sim.DEFAULT_BATCH_THREADS = 1
 
 
 def _queue_progress(run_id: Any) -> Callable:

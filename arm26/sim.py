@@ -723,6 +723,9 @@ def _cpus() -> int:
 #: or more CPUs. A process that runs beside others of its own kind (``run --jobs``, ``paper
 #: --jobs``: one per core) sets 1 here, since two threads each would only contend.
 DEFAULT_THREADS = 2 if _cpus() >= 2 else 1
+#: :func:`simulate_batch`'s ``nthread`` when not given: 0, all CPUs (``run --jobs`` and ``paper
+#: --jobs`` worker processes set 1, like DEFAULT_THREADS).
+DEFAULT_BATCH_THREADS = 0
 #: Sample rows per hand-off of the pipelined episode (docs/simulation.md: the measurement).
 PIPELINE_CHUNK = 64
 #: Episodes of at most this many sample rows (fixed duration or time cap) are not pipelined:
@@ -880,7 +883,7 @@ def simulate_batch(
     settle_hold: float = 0.02,
     start_window: float = 0.5,
     muscle_forces: bool = True,
-    nthread: int = 0,
+    nthread: int | None = None,
     stragglers: int = 8,
 ) -> list[Trajectory]:
     """Simulate several episodes in lockstep; the same trajectories as :func:`simulate`.
@@ -890,9 +893,10 @@ def simulate_batch(
     ``stragglers`` episodes are left, each is finished by the single-episode compiled loop from
     exactly where it stands (same kernels, same MuJoCo stages: bit-identical results) instead
     of paying a whole batch call per evaluation; ``stragglers=0`` keeps all in lockstep.
-    ``nthread`` is passed to ``mujoco.batch.Batch`` (0: all CPUs); results do not depend on it.
-    On a machine that is busy with other work (e.g. several runs in parallel) ``nthread=1``
-    is faster: the thread hand-off of short batch calls then costs more than it saves.
+    ``nthread`` is passed to ``mujoco.batch.Batch`` (0: all CPUs; None:
+    :data:`DEFAULT_BATCH_THREADS`); results do not depend on it. On a machine that is busy
+    with other work (e.g. several runs in parallel) ``nthread=1`` is faster: the thread
+    hand-off of short batch calls then costs more than it saves.
     """
     U = check_stimulation(model, U)
     if U.ndim != 2:
@@ -906,6 +910,7 @@ def simulate_batch(
     # is overwritten), so it must be a single Euler substep, not MuJoCo's RK4
     m = copy.copy(plan.m)
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    nthread = DEFAULT_BATCH_THREADS if nthread is None else nthread
     b = mj_batch.Batch(m, nsim=B, nthread=nthread, persistent=True)
     b.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
     qpos, qvel, ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")

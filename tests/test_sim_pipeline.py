@@ -216,15 +216,18 @@ def test_threads_keyword(default_model):
 
 
 def test_worker_processes_simulate_on_one_thread(monkeypatch):
-    """run --jobs / paper --jobs: each worker process runs its episodes sequentially."""
+    """run --jobs / paper --jobs: each worker process runs its episodes sequentially, and its
+    batches on one thread."""
     from arm26 import run
 
     monkeypatch.setattr(sim, "DEFAULT_THREADS", 2)
+    monkeypatch.setattr(sim, "DEFAULT_BATCH_THREADS", 0)
     monkeypatch.setattr(run.signal, "signal", lambda *args: None)
     monkeypatch.setattr(run, "_QUEUE", None)
     monkeypatch.setattr(run, "_CANCEL", None)
     run._init_worker("queue", "cancel")
     assert sim.DEFAULT_THREADS == 1
+    assert sim.DEFAULT_BATCH_THREADS == 1  # and its batches (random search, initial designs)
 
 
 @pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="no fork")

@@ -1,15 +1,13 @@
 """MuJoCo's C entry points for the compiled episode loops of sim.py.
 
-numba calls ctypes functions passed as arguments (first-class function types) without the
-Python interpreter, so one compiled call runs a whole episode: per step it interleaves MuJoCo's
-position/velocity stages, the muscle kernel and MuJoCo's acceleration stage. The library is the
-very ``libmujoco`` that the ``mujoco`` Python package loaded (same process, same handle), and
-``MjModel._address`` / ``MjData._address`` are the raw struct pointers of the bindings' objects.
-
-The pipelined episode (``simulate(threads=2)``) calls its kernels once per chunk of samples, and
-numba types ctypes-function arguments on every call in Python (~0.6 ms for the five), so its
-kernels call the same functions as external symbols instead (``EXTERNAL``: the addresses are
-registered with LLVM under an ``arm26_`` name at import, which also lets the cached code link).
+numba calls them as external symbols (``EXTERNAL``: the addresses are registered with LLVM
+under an ``arm26_`` name at import, which also lets the cached code link), so one compiled call
+runs a whole episode, or a chunk of one, without the Python interpreter: per evaluation
+MuJoCo's position/velocity stages, the muscle kernel and MuJoCo's acceleration stage. (Passed
+as ctypes-function arguments instead, they cost ~0.6 ms a kernel call, because numba types such
+arguments in Python every time.) The library is the very ``libmujoco`` that the ``mujoco``
+Python package loaded (same process, same handle), and ``MjModel._address`` /
+``MjData._address`` are the raw struct pointers of the bindings' objects.
 """
 
 from __future__ import annotations
@@ -36,20 +34,6 @@ def _library() -> ctypes.CDLL:
     return ctypes.CDLL(candidates[0])
 
 
-def _fn(name: str, n_int: int = 0):
-    f = getattr(_library(), name)
-    f.argtypes = [ctypes.c_void_p, ctypes.c_void_p] + [ctypes.c_int] * n_int
-    f.restype = None
-    return f
-
-
-@functools.lru_cache(maxsize=1)
-def functions() -> tuple:
-    """(mj_fwdPosition, mj_fwdVelocity, mj_sensorPos, mj_sensorVel, mj_forwardSkip)."""
-    return (_fn("mj_fwdPosition"), _fn("mj_fwdVelocity"), _fn("mj_sensorPos"),
-            _fn("mj_sensorVel"), _fn("mj_forwardSkip", 2))
-
-
 def _external(name: str, n_int: int = 0):
     """name as an external function of compiled code: void f(mjModel*, mjData*, int...)."""
     _llvm.add_symbol("arm26_" + name, ctypes.cast(getattr(_library(), name), ctypes.c_void_p).value)
@@ -57,7 +41,8 @@ def _external(name: str, n_int: int = 0):
                                 _nt.void(_nt.intp, _nt.intp, *([_nt.intc] * n_int)))
 
 
-#: The five functions of :func:`functions` as numba external functions (pointers as intp).
+#: mj_fwdPosition, mj_fwdVelocity, mj_sensorPos, mj_sensorVel, mj_forwardSkip as numba
+#: external functions (pointers as intp).
 EXTERNAL = (_external("mj_fwdPosition"), _external("mj_fwdVelocity"),
             _external("mj_sensorPos"), _external("mj_sensorVel"),
             _external("mj_forwardSkip", 2))

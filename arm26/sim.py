@@ -20,8 +20,8 @@ final creep of a posture (seconds) would waste small steps. Steps never exceed `
 evaluated like any other state (muscle forces, MuJoCo's forward dynamics); a step whose trial
 states leave the physical range is retried with a smaller step.
 
-``simulate`` runs one episode in a single compiled call (MuJoCo's C API through ctypes, see
-``_mjc.py``), or (``threads=2``, the default on two or more cores) pipelined: this thread
+``simulate`` runs one episode in a single compiled call (MuJoCo's C API as external symbols,
+see ``_mjc.py``), or (``threads=2``, the default on two or more cores) pipelined: this thread
 integrates while a second one evaluates the samples and applies the termination rule, with the
 same results bit for bit (docs/simulation.md); ``simulate_batch`` advances all episodes in
 lockstep, one evaluation per episode per iteration, through ``mujoco.batch.Batch``
@@ -421,21 +421,35 @@ def _reject(factor, y0, ys, K, qpos, qvel, ist, fst, fopt):
     return False
 
 
-@_njit
-def _run_episode(mp, dp, f_pos, f_vel, f_spos, f_svel, f_skip, max_evals, P, u, y0, ys, K,
-                 scratch, tid, aid, cols, ten_len, ten_vel, ten_j, jidx, sens, qpos, qvel, qacc,
-                 ctrl, rec, ist, fst, iopt, fopt):
+# MuJoCo's C functions as numba external symbols (_mjc.py): called without the interpreter, and
+# a kernel taking them needs no typing of ctypes arguments on each call from Python (~0.6 ms)
+_x_pos, _x_vel, _x_spos, _x_svel, _x_skip = _mjc.EXTERNAL
+_njit_nogil = numba.njit(cache=True, error_model="numpy", nogil=True)
+
+
+@_njit_nogil
+def _evaluate(mp, dp, sample, P, u, ys, scratch, tid, aid, cols, ten_len, ten_vel, ten_j, jidx,
+              sens, ctrl, rec, ist, iopt):
+    """One evaluation at the state in MuJoCo's qpos/qvel (= ys): the position and velocity
+    stages (and the sensors at a sample), the muscle kernel (ctrl = -F_MTU; a sample's row of
+    rec), then the acceleration stage (qacc)."""
+    _x_pos(mp, dp)
+    _x_vel(mp, dp)
+    if sample:
+        _x_spos(mp, dp)
+        _x_svel(mp, dp)
+    _muscles(P, u, ys, scratch, tid, aid, cols, ten_len, ten_vel, ten_j, jidx, sens, ctrl, rec,
+             ist, iopt)
+    _x_skip(mp, dp, _VEL, 1)
+
+
+@_njit_nogil
+def _run_episode(mp, dp, max_evals, P, u, y0, ys, K, scratch, tid, aid, cols, ten_len, ten_vel,
+                 ten_j, jidx, sens, qpos, qvel, qacc, ctrl, rec, ist, fst, iopt, fopt):
     """One whole episode in compiled code; MuJoCo is called through its C API."""
     for _ in range(max_evals):
-        f_pos(mp, dp)
-        f_vel(mp, dp)
-        sample, _row = _sampling(ist)
-        if sample:
-            f_spos(mp, dp)
-            f_svel(mp, dp)
-        _muscles(P, u, ys, scratch, tid, aid, cols, ten_len, ten_vel, ten_j, jidx, sens, ctrl,
-                 rec, ist, iopt)
-        f_skip(mp, dp, _VEL, 1)
+        _evaluate(mp, dp, _sampling(ist)[0], P, u, ys, scratch, tid, aid, cols, ten_len,
+                  ten_vel, ten_j, jidx, sens, ctrl, rec, ist, iopt)
         if _after(P, u, y0, ys, K, scratch, qacc, qpos, qvel, cols, rec, ist, fst, iopt, fopt):
             return
     ist[_ST_STATUS] = _NONFINITE  # evaluation budget exhausted (cannot happen below the cap)
@@ -446,10 +460,6 @@ def _run_episode(mp, dp, f_pos, f_vel, f_spos, f_svel, f_skip, max_evals, P, u, 
 # the main thread only writes each sample's state and step counters to S/SC; the worker thread
 # evaluates the rows in order with its own MjData (the same MuJoCo calls and the same _muscles)
 # and applies the termination and sample-failure rules. nogil: both run while the other does.
-# They call MuJoCo as external symbols, not ctypes arguments: a few microseconds per call from
-# Python instead of ~0.6 ms (_mjc.py).
-_njit_nogil = numba.njit(cache=True, error_model="numpy", nogil=True)
-_x_pos, _x_vel, _x_spos, _x_svel, _x_skip = _mjc.EXTERNAL
 
 
 @_njit_nogil
@@ -484,14 +494,8 @@ def _integrate(mp, dp, max_evals, P, u, y0, ys, K, scratch, tid, aid, cols, ten_
             if row >= row_stop or stop[0] != 0:
                 return False
             continue
-        _x_pos(mp, dp)
-        _x_vel(mp, dp)
-        if sample:
-            _x_spos(mp, dp)
-            _x_svel(mp, dp)
-        _muscles(P, u, ys, scratch, tid, aid, cols, ten_len, ten_vel, ten_j, jidx, sens, ctrl,
-                 rec, ist, iopt)
-        _x_skip(mp, dp, _VEL, 1)
+        _evaluate(mp, dp, sample, P, u, ys, scratch, tid, aid, cols, ten_len, ten_vel, ten_j,
+                  jidx, sens, ctrl, rec, ist, iopt)
         if _after(P, u, y0, ys, K, scratch, qacc, qpos, qvel, cols, rec, ist, fst, iopt, fopt):
             return True
     ist[_ST_STATUS] = _NONFINITE  # evaluation budget exhausted, as in _run_episode
@@ -507,16 +511,11 @@ def _evaluate_samples(mp, dp, P, u, S, lo, hi, scratch, tid, aid, cols, ten_len,
     for row in range(lo, hi):
         ys = S[row]
         _to_mujoco(ys, qpos, qvel)
-        _x_pos(mp, dp)
-        _x_vel(mp, dp)
-        _x_spos(mp, dp)
-        _x_svel(mp, dp)
         ist[_ST_MODE] = 1  # so that _sampling(ist) in _muscles gives (True, row)
         ist[_ST_NEVAL] = 1
         ist[_ST_SAMPLE] = row - 1
-        _muscles(P, u, ys, scratch, tid, aid, cols, ten_len, ten_vel, ten_j, jidx, sens, ctrl,
-                 rec, ist, iopt)
-        _x_skip(mp, dp, _VEL, 1)
+        _evaluate(mp, dp, True, P, u, ys, scratch, tid, aid, cols, ten_len, ten_vel, ten_j, jidx,
+                  sens, ctrl, rec, ist, iopt)
         # from here as the sample branch of _after
         failed = ist[_ST_FAIL]
         ist[_ST_FAIL] = 0
@@ -705,7 +704,7 @@ def simulate(
     buf = {k: v[0] for k, v in plan.buffers(1).items()}
     d.qpos[:] = buf["YS"][:2]
     d.qvel[:] = buf["YS"][2:4]
-    _run_episode(m._address, d._address, *_mjc.functions(), plan.max_evals, plan.P, u,
+    _run_episode(m._address, d._address, plan.max_evals, plan.P, u,
                  buf["Y0"], buf["YS"], buf["K"], buf["SCR"], plan.tid, plan.aid, plan.cols,
                  d.ten_length, d.ten_velocity, d.ten_J, plan.jidx, d.sensordata, d.qpos, d.qvel,
                  d.qacc, d.ctrl, buf["rec"], buf["ist"], buf["fst"], plan.iopt, plan.fopt)
@@ -947,7 +946,7 @@ def simulate_batch(
         d = mujoco.MjData(plan.m)
         d.qpos[:] = qpos[e]
         d.qvel[:] = qvel[e]
-        _run_episode(plan.m._address, d._address, *_mjc.functions(), plan.max_evals, plan.P,
+        _run_episode(plan.m._address, d._address, plan.max_evals, plan.P,
                      U[e], buf["Y0"][e], buf["YS"][e], buf["K"][e], buf["SCR"][e], plan.tid,
                      plan.aid, plan.cols, d.ten_length, d.ten_velocity, d.ten_J, plan.jidx,
                      d.sensordata, d.qpos, d.qvel, d.qacc, d.ctrl, rec[e], ist[e],

@@ -198,8 +198,7 @@ def test_failure_is_a_status_not_an_exception(default_model):
     d = mujoco.MjData(m)
     d.qpos[:] = buf["YS"][:2]
     u = np.asarray(GENTLE_U)
-    from arm26 import _mjc
-    sim._run_episode(m._address, d._address, *_mjc.functions(), plan.max_evals, plan.P, u,
+    sim._run_episode(m._address, d._address, plan.max_evals, plan.P, u,
                      buf["Y0"], buf["YS"], buf["K"], buf["SCR"], plan.tid, plan.aid, plan.cols,
                      d.ten_length, d.ten_velocity, d.ten_J, plan.jidx, d.sensordata, d.qpos,
                      d.qvel, d.qacc, d.ctrl, buf["rec"], buf["ist"], buf["fst"], plan.iopt,

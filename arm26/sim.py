@@ -348,6 +348,23 @@ def _next_evaluation(y0, ys, K, qpos, qvel, ist, fst, fopt):
 
 
 @_njit
+def _finish_sample(row, failed, qacc, cols, rec, ist, iopt, fopt):
+    """The evaluated sample row: its time and qdd, the row count, then the failure rule (a
+    trial state that left the physical range, ``failed``) and the termination rule. Returns
+    True when the episode ends at this row."""
+    rec[row, cols[0]] = row * fopt[_FO_SDT]
+    rec[row, cols[3]] = qacc[0]
+    rec[row, cols[3] + 1] = qacc[1]
+    ist[_ST_ROWS] = row + 1
+    ist[_ST_SAMPLE] = row
+    if failed != 0:
+        ist[_ST_STATUS] = failed
+        return True
+    hv = cols[5]
+    return _terminate(row, math.hypot(rec[row, hv], rec[row, hv + 1]), fopt[_FO_THR], ist, iopt)
+
+
+@_njit
 def _after(P, u, y0, ys, K, scratch, qacc, qpos, qvel, cols, rec, ist, fst, iopt, fopt):
     """Use the evaluation just made; set up the next one (writes ys and MuJoCo's qpos/qvel).
 
@@ -360,17 +377,7 @@ def _after(P, u, y0, ys, K, scratch, qacc, qpos, qvel, cols, rec, ist, fst, iopt
     failed = ist[_ST_FAIL]
     ist[_ST_FAIL] = 0
     if sample:  # a state on the trajectory: finish its row and apply the termination rule
-        rec[row, cols[0]] = row * fopt[_FO_SDT]
-        rec[row, cols[3]] = qacc[0]
-        rec[row, cols[3] + 1] = qacc[1]
-        ist[_ST_ROWS] = row + 1
-        ist[_ST_SAMPLE] = row
-        if failed != 0:
-            ist[_ST_STATUS] = failed
-            return True
-        hv = cols[5]
-        if _terminate(row, math.hypot(rec[row, hv], rec[row, hv + 1]), fopt[_FO_THR], ist,
-                      iopt):
+        if _finish_sample(row, failed, qacc, cols, rec, ist, iopt, fopt):
             return True
         if ist[_ST_NEVAL] > 1:
             _next_evaluation(y0, ys, K, qpos, qvel, ist, fst, fopt)
@@ -516,21 +523,9 @@ def _evaluate_samples(mp, dp, P, u, S, lo, hi, scratch, tid, aid, cols, ten_len,
         ist[_ST_SAMPLE] = row - 1
         _evaluate(mp, dp, True, P, u, ys, scratch, tid, aid, cols, ten_len, ten_vel, ten_j, jidx,
                   sens, ctrl, rec, ist, iopt)
-        # from here as the sample branch of _after
         failed = ist[_ST_FAIL]
         ist[_ST_FAIL] = 0
-        rec[row, cols[0]] = row * fopt[_FO_SDT]
-        rec[row, cols[3]] = qacc[0]
-        rec[row, cols[3] + 1] = qacc[1]
-        ist[_ST_ROWS] = row + 1
-        ist[_ST_SAMPLE] = row
-        if failed != 0:
-            ist[_ST_STATUS] = failed
-            stop[0] = 1
-            return True
-        hv = cols[5]
-        if _terminate(row, math.hypot(rec[row, hv], rec[row, hv + 1]), fopt[_FO_THR], ist,
-                      iopt):
+        if _finish_sample(row, failed, qacc, cols, rec, ist, iopt, fopt):  # as _after does
             stop[0] = 1
             return True
     return False

@@ -132,10 +132,12 @@ def bench_sim(argv: list[str]) -> int:
                                        args.repeat))
     if args.recording:
         from .recording import read_run
+        from .sim import recorded_settings
 
         run = read_run(args.recording)
         U_run = [np.asarray(ep["u"], dtype=float) for ep in run.episodes[:args.first]]
-        kw = dict(run.config.get("sim") or {}, duration=run.config.get("duration"))
+        kw = dict(recorded_settings(run.config.get("sim") or {}),
+                  duration=run.config.get("duration"))
         _print_pipelined(f"first {len(U_run)} episodes of {os.path.basename(args.recording)}",
                          *_pipelined_ratio(model, U_run, kw, args.repeat))
     return 0 if (ok_single and ok_batch) else 1

@@ -110,7 +110,7 @@ N_TOP = 5
 #: Config keys that may differ between a run and its resume (the budget can be raised).
 _RESUMABLE_KEYS = ("iters", "budget")
 _SIM_KEYS = tuple(k for k in inspect.signature(
-    lambda rtol=1e-6, timestep=None, sample_dt=0.002, time_cap=5.0, settle_speed=1e-4,
+    lambda rtol=None, timestep=None, sample_dt=0.002, time_cap=5.0, settle_speed=1e-4,
     settle_hold=0.02, start_window=0.5: None).parameters)
 
 
@@ -337,6 +337,17 @@ def _check_sim(sim: Mapping[str, Any] | None) -> dict:
     return sim
 
 
+def _resolved_sim(sim: dict) -> dict:
+    """sim with the integrator settings named (the defaults of today), so that the run file
+    says how its episodes were made even after a default changes (sim.recorded_settings)."""
+    from .sim import DEFAULT_MAX_STEP, DEFAULT_RTOL
+
+    out = dict(sim)
+    out["rtol"] = DEFAULT_RTOL if out.get("rtol") is None else out["rtol"]
+    out["timestep"] = DEFAULT_MAX_STEP if out.get("timestep") is None else out["timestep"]
+    return out
+
+
 def _check_duration(duration: Any) -> float | None:
     if duration is None:
         return None
@@ -388,7 +399,8 @@ def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: 
     return {
         "cost": cost, "cost_options": cost_options, "optimizer": optimizer,
         "optimizer_settings": settings, "seed": seed, "iters": iters, "n_init": n_init,
-        "budget": n_init + iters, "task": task.to_dict(), "duration": duration, "sim": sim,
+        "budget": n_init + iters, "task": task.to_dict(), "duration": duration,
+        "sim": _resolved_sim(sim),
         "model_path": None if model.path is None else str(model.path),
         "model_sha256": model.sha256,
         "j_total": ("task.constraint + 0.01 * J_opt" if constraint["mode"] == "penalty"
@@ -522,9 +534,12 @@ def _evaluate(key: str, traj: Trajectory, task: Task, config: dict, st: _State,
 
 def _simulate(model: ArmModel, U: np.ndarray, duration: float | None,
               sim: dict) -> list[Trajectory]:
-    """One episode per row of U: simulate_batch for several, simulate for one."""
-    from .sim import simulate, simulate_batch
+    """One episode per row of U: simulate_batch for several, simulate for one; ``sim`` as a
+    run records it (a run file older than the integrator defaults of 2026-12-17 names neither
+    rtol nor timestep: it continues with the settings it was made with)."""
+    from .sim import recorded_settings, simulate, simulate_batch
 
+    sim = recorded_settings(sim)
     if U.shape[0] == 1:
         return [simulate(model, U[0], duration, **sim)]
     return simulate_batch(model, U, duration, **sim)

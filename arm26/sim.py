@@ -16,7 +16,7 @@ force-velocity slope plus the small serial damping in series with the tendon sti
 most of a movement is smooth on a scale of tens of milliseconds; fixed explicit steps large
 enough to be cheap are unstable there (convergence study in docs/simulation.md), and the slow
 final creep of a posture (seconds) would waste small steps. Steps never exceed ``timestep``
-(default 5 ms); the samples every ``sample_dt`` come from the fourth-order dense output, each
+(default 20 ms); the samples every ``sample_dt`` come from the fourth-order dense output, each
 evaluated like any other state (muscle forces, MuJoCo's forward dynamics); a step whose trial
 states leave the physical range is retried with a smaller step.
 
@@ -76,8 +76,25 @@ _IO_HP, _IO_HV, _IO_HOLD, _IO_FIXED, _IO_WINDOW, _IO_CAP, _IO_FORCES = range(7)
 # float options (fopt) slots
 _FO_SDT, _FO_THR, _FO_RTOL, _FO_HMAX, _FO_HMIN = range(5)
 _VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
-#: Largest integration step by default [s] (docs/simulation.md: the convergence study).
-DEFAULT_MAX_STEP = 0.005
+#: Relative tolerance and largest integration step [s] by default (docs/simulation.md: the
+#: convergence study against a tight reference, 2026-12-17).
+DEFAULT_RTOL = 1e-7
+DEFAULT_MAX_STEP = 0.02
+#: The defaults before 2026-12-17 (rtol 1e-6, largest step 5 ms). A run file or a recorded
+#: trajectory that does not name a setting was made with these (arm26.experiment and
+#: arm26.recording.verify use them to resume and to re-simulate such files as they were made).
+LEGACY_SETTINGS = {"rtol": 1e-6, "timestep": 0.005}
+
+
+def recorded_settings(settings: dict) -> dict:
+    """The simulate keywords that re-make an episode or run from its recorded ``settings``
+    (a trajectory's meta or a run's ``sim``): a setting absent (or a timestep None) was the
+    default of its time, ``LEGACY_SETTINGS``, since arm26 records both since they changed."""
+    out = dict(settings)
+    for key, value in LEGACY_SETTINGS.items():
+        if out.get(key) is None:
+            out[key] = value
+    return out
 # Dormand-Prince 5(4) (Dormand & Prince 1980; Hairer, Norsett & Wanner, Solving ODEs I, II.5):
 # stage i is evaluated at y0 + h sum_j A[i, j] k_j; the 7th stage is the 5th-order solution
 # (first same as last); E holds b - b* for the embedded 4th-order error estimate.
@@ -103,9 +120,11 @@ class SimOptions:
     """Episode settings. Every field is a keyword of :func:`simulate` (and is recorded).
 
     Attributes:
-        rtol: relative tolerance of the step-size control (chosen by the convergence study of
-            docs/simulation.md); absolute scales are 1 rad, 10 rad/s, 1 and 0.1 l_CEopt.
-        timestep: the largest integration step [s]; None: ``DEFAULT_MAX_STEP`` (5 ms).
+        rtol: relative tolerance of the step-size control (``DEFAULT_RTOL``, 1e-7, chosen by
+            the convergence study of docs/simulation.md); absolute scales are 1 rad, 10 rad/s, 1
+            and 0.1 l_CEopt.
+        timestep: the largest integration step [s]; None: ``DEFAULT_MAX_STEP`` (20 ms). The
+            recorded value (``Trajectory.meta``) is always the step used.
         sample_dt: interval of the recorded samples [s]; samples inside a step come from the
             integrator's fourth-order dense output, each with its own evaluation of the
             muscles and of MuJoCo's forward dynamics.
@@ -119,7 +138,7 @@ class SimOptions:
             for tests of the passive skeleton.
     """
 
-    rtol: float = 1e-6
+    rtol: float = DEFAULT_RTOL
     timestep: float | None = None
     sample_dt: float = 0.002
     time_cap: float = 5.0
@@ -619,7 +638,7 @@ class _Plan:
         if self.duration is None and status == STATUS_OK:
             settle = float(ist[_ST_SETTLE_ROW] * self.sample_dt)
         meta = self.opts.as_dict()
-        meta["sample_dt"] = self.sample_dt
+        meta["sample_dt"], meta["timestep"] = self.sample_dt, self.h_max
         meta["steps"] = int(ist[_ST_NACC])
         meta["rejected_steps"] = int(ist[_ST_NREJ])
         meta["evaluations"] = int(ist[_ST_NEVAL])
@@ -650,7 +669,7 @@ def simulate(
     u: Sequence[float] | np.ndarray,
     duration: float | None = None,
     *,
-    rtol: float = 1e-6,
+    rtol: float = DEFAULT_RTOL,
     timestep: float | None = None,
     sample_dt: float = 0.002,
     time_cap: float = 5.0,
@@ -869,7 +888,7 @@ def simulate_batch(
     U: Sequence[Sequence[float]] | np.ndarray,
     duration: float | None = None,
     *,
-    rtol: float = 1e-6,
+    rtol: float = DEFAULT_RTOL,
     timestep: float | None = None,
     sample_dt: float = 0.002,
     time_cap: float = 5.0,

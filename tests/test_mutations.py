@@ -135,8 +135,10 @@ def test_experiment_passes_beta_to_the_optimizer(default_model, tmp_path):
     assert not np.array_equal(low.U[3:], high.U[3:])
     bo = optim.BayesianOptimizer([[0.0, 1.0]] * 6, seed=7, beta=1.0, n_init=3, restarts=30,
                                  ard=DEFAULT_ARD, min_distance=DEFAULT_MIN_DISTANCE)
-    for u, J in zip(high.U, high.J, strict=True):               # the run is this optimiser's
-        np.testing.assert_array_equal(bo.ask() if bo.n_told >= 3 else u, u)
+    # the run is this optimiser's; to rounding only: the run tells its initial design at once,
+    # this loop one by one, so the GP's factor is built along another path (last bits)
+    for u, J in zip(high.U, high.J, strict=True):
+        np.testing.assert_allclose(bo.ask() if bo.n_told >= 3 else u, u, rtol=0, atol=1e-9)
         bo.tell(u, J)
 
 
@@ -166,7 +168,8 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     assert c["optimizer_settings"] == {"seed": 5, "beta": 1.5, "n_init": 3, "restarts": 4,
                                        "batch_size": 2, "min_distance": 0.02}
     assert c["cost_options"] == {"weight": 0.02}
-    assert c["duration"] is None and c["sim"] == {"time_cap": 0.4}
+    # the integrator's settings are recorded by value (sim.DEFAULT_RTOL, DEFAULT_MAX_STEP)
+    assert c["duration"] is None and c["sim"] == {"time_cap": 0.4, "rtol": 1e-7, "timestep": 0.02}
     assert c["constraint"]["mode"] == "penalty"
     model = arm26.load_model()
     task = PointToManifold.for_model(model, bar_distance=0.45)
@@ -214,11 +217,11 @@ def test_settle_time_is_the_start_of_the_final_hold(default_model):
     assert tr.settle_time == tr.t[-hold]
 
 
-#: Accepted and rejected steps of two movements at the default settings (rtol 1e-6, 5 ms max
+#: Accepted and rejected steps of two movements at the default settings (rtol 1e-7, 20 ms max
 #: step; docs/simulation.md). Integer counts; a tolerance of 3 % absorbs an accept/reject flip
 #: that a last-bit difference of another CPU's libm could cause, and nothing more: a changed
 #: safety factor, growth limit or error scale moves them by 10 % or more.
-STEP_COUNTS = {"gentle": (426, 68), "strong": (482, 9)}
+STEP_COUNTS = {"gentle": (316, 66), "strong": (284, 31)}
 
 
 @pytest.mark.parametrize("name,u", [("gentle", GENTLE_U),

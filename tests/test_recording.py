@@ -939,12 +939,13 @@ def test_compare_trajectories(model):
 
 
 #: Measured on these free-duration episodes (random u, seed 5: 8 episodes of 3.7 s on average),
-#: format arm26.run/5: 60.1 kB per episode with muscle_series "viewing" (the default), 117.8 kB
-#: with "exact" (format 4: 84.2 and 128.7 kB). The default run of 610 episodes, 542 of them at
-#: the 5 s time cap: 57.3 MB (docs/recording.md).
-BYTES_PER_EPISODE = {"viewing": 63_000, "exact": 124_000}
-#: ... per second of movement: 16.2 kB ("viewing").
-BYTES_PER_SECOND = 17_000
+#: format arm26.run/5, integrator defaults of 2026-12-17 (rtol 1e-7, largest step 20 ms):
+#: 72.8 kB per episode with muscle_series "viewing" (the default), 129.4 kB with "exact"
+#: (rtol 1e-6 / 5 ms steps: 60.1 and 117.8 kB; the longer steps leave the dense output's q and
+#: qd a few more bits away from the codec's quadrature prediction, docs/recording.md).
+BYTES_PER_EPISODE = {"viewing": 76_000, "exact": 134_000}
+#: ... per second of movement: 19.6 kB ("viewing"; 16.2 kB before).
+BYTES_PER_SECOND = 20_500
 
 
 def test_bytes_per_episode(tmp_path, model):

@@ -23,8 +23,8 @@ def simulation_settings(traj: Trajectory) -> dict:
     from .. import sim
 
     params = inspect.signature(sim.simulate).parameters
-    return {k: v for k, v in (traj.meta or {}).items()
-            if k in params and k not in ("model", "u", "duration")}
+    return sim.recorded_settings({k: v for k, v in (traj.meta or {}).items()
+                                  if k in params and k not in ("model", "u", "duration")})
 
 
 def resimulate(model: ArmModel, traj: Trajectory) -> Trajectory:

@@ -301,7 +301,7 @@ def relative_differences(model, u, a_opts, b_opts):
 
 def test_costs_converge_with_the_time_step(default_model):
     """Every cost changes by less than 1 % (the criterion of docs/simulation.md) between largest
-    steps 5 ms (the default) and 0.5 ms (2 ms sampling): costs do not depend on the step, even
+    steps 20 ms (the default) and 0.5 ms (2 ms sampling): costs do not depend on the step, even
     for this stimulation, which flexes the elbow into its soft limit (an impact)."""
     rel = relative_differences(default_model, GENTLE_U, {}, {"timestep": 0.0005})
     assert max(rel.values()) < 1e-2, rel
@@ -338,6 +338,19 @@ def test_derivative_costs_converged_at_the_default_tolerance(default_model):
         assert max(rel.values()) < 1e-2, (u, rel)
 
 
+def test_costs_match_a_tight_reference_at_an_elbow_limit_impact(default_model):
+    """docs/simulation.md's convergence study: a random stimulation (seed 7, draw 56) that drives
+    the elbow into its soft limit has every cost within 1 % of a run at rtol 1e-8 with steps of
+    at most 0.5 ms at the defaults (measured 0.008 %), while the defaults before 2026-12-17
+    (sim.LEGACY_SETTINGS: rtol 1e-6, 5 ms) put hj 4.0 % off: the case that changed them."""
+    from arm26.sim import LEGACY_SETTINGS
+
+    u = np.random.default_rng(7).uniform(size=(100, 6))[56]
+    reference = {"rtol": 1e-8, "timestep": 0.0005}
+    assert max(relative_differences(default_model, u, {}, reference).values()) < 1e-3
+    assert relative_differences(default_model, u, LEGACY_SETTINGS, reference)["hj"] > 0.02
+
+
 def _load_cost_table():
     spec = importlib.util.spec_from_file_location("cost_table", REPO / "tools" / "cost_table.py")
     mod = importlib.util.module_from_spec(spec)
@@ -348,7 +361,7 @@ def _load_cost_table():
 def test_docs_reference_table_is_current(default_model):
     """docs/costs.md's table of the nine costs matches what the code computes now."""
     doc = (REPO / "docs" / "costs.md").read_text()
-    rows = _load_cost_table().compute(default_model, fine_rtol=None)
+    rows = _load_cost_table().compute(default_model, fine=None)
     for row in rows:
         m = re.search(rf"^\| `{re.escape(row['key'])}` \|[^|]*\| ([-+0-9.e]+) \|", doc, re.M)
         assert m, f"no row for {row['key']} in docs/costs.md"

@@ -72,6 +72,10 @@ def _parser() -> argparse.ArgumentParser:
     a("--ard", action=argparse.BooleanOptionalAction, default=None, help="one GP length scale "
       "per muscle in every BO run (default; --no-ard: the paper's single one, docs/optim.md)")
     a("--time-cap", type=float, help="longest free movement [s] (default: the simulator's 5 s)")
+    a("--rtol", type=float, help="integration tolerance of every run (default: the "
+      "simulator's 1e-7, docs/simulation.md)")
+    a("--max-step", type=float, metavar="SECONDS", help="largest integration step of every run "
+      "[s] (default: the simulator's 0.02)")
     a("--model", help="MJCF file (default: the packaged arm)")
     a("--quick", action="store_true", help=f"a small study: --iters {QUICK['iters']} --repeats "
       f"{QUICK['repeats']} --compare {QUICK['compare']} unless given")
@@ -97,6 +101,7 @@ def _settings(args: argparse.Namespace):
              "point_height": args.point_height, "weight": args.weight,
              "constraint": args.constraint, "tol": args.tol, "beta": args.beta,
              "min_distance": args.min_distance, "ard": args.ard, "time_cap": args.time_cap,
+             "rtol": args.rtol, "max_step": args.max_step,
              "model": args.model}
     kw = {k: v for k, v in given.items() if v is not None}
     for k, v in quick.items():

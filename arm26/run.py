@@ -106,6 +106,11 @@ def _parser() -> argparse.ArgumentParser:
       help="'free' (run each movement until rest, default) or a fixed duration [s]")
     a("--time-cap", type=float, metavar="SECONDS",
       help="free duration: end a movement that has not settled after this long (default 5)")
+    a("--rtol", type=float, help="relative tolerance of the integrator (default 1e-7; "
+      "docs/simulation.md: the convergence study)")
+    a("--max-step", type=float, metavar="SECONDS",
+      help="largest integration step [s] (default 0.02; rtol 1e-6 with 0.005 are the "
+      "settings before 2026-12-17)")
     a("--model", metavar="PATH", help="arm MJCF file (default: the packaged arm26.xml)")
     a("--out", metavar="DIR", help="output folder (default recordings/)")
     a("--resume", metavar="FILE", help="continue an interrupted run file (settings come from "
@@ -158,8 +163,10 @@ def _validate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None
     if args.bar_distance is not None and not (math.isfinite(args.bar_distance)
                                               and args.bar_distance > 0):
         parser.error(f"--bar-distance must be > 0 [m], got {args.bar_distance}")
-    if args.time_cap is not None and not (math.isfinite(args.time_cap) and args.time_cap > 0):
-        parser.error(f"--time-cap must be > 0 [s], got {args.time_cap}")
+    for opt, unit in (("time_cap", " [s]"), ("rtol", ""), ("max_step", " [s]")):
+        value = getattr(args, opt)
+        if value is not None and not (math.isfinite(value) and value > 0):
+            parser.error(f"--{opt.replace('_', '-')} must be > 0{unit}, got {value}")
     if args.target is not None and not all(math.isfinite(x) for x in args.target):
         parser.error("--target X Z must be finite numbers [m]")
     if args.model is not None and not Path(args.model).is_file():
@@ -228,7 +235,8 @@ def _jobs_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     """One job description (plain, picklable) per run."""
     model = _load_model(args.model, parser)
     task = _task_dict(args, model)
-    sim = {} if args.time_cap is None else {"time_cap": args.time_cap}
+    sim = {k: v for k, v in (("time_cap", args.time_cap), ("rtol", args.rtol),
+                             ("timestep", args.max_step)) if v is not None}
     return [{"cost": key, "optimizer": args.optimizer, "iters": args.iters, "n_init": args.init,
              "beta": args.beta, "restarts": args.restarts, "seed": args.seed,
              "batch_size": args.batch, "task": task, "duration": args.duration_s,
@@ -275,7 +283,8 @@ def _resume_job(args: argparse.Namespace, parser: argparse.ArgumentParser) -> di
         if given is not None and given != read(cfg):
             parser.error(f"--resume: --{opt} {given} differs from the recorded run "
                          f"({read(cfg)}); omit it to continue the run as recorded")
-    for opt in ("task", "target", "bar_distance", "duration", "model", "time_cap", "out"):
+    for opt in ("task", "target", "bar_distance", "duration", "model", "time_cap", "rtol",
+                "max_step", "out"):
         if getattr(args, opt) is not None:
             parser.error(f"--resume: --{opt.replace('_', '-')} is taken from the run file; "
                          "omit it")

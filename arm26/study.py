@@ -113,6 +113,10 @@ class StudyError(ValueError):
     """A study directory that does not fit the settings, or a report with runs missing."""
 
 
+#: Settings that must be > 0 when given (the others >= 0, or any finite number).
+_POSITIVE = ("fixed_duration", "time_cap", "rtol", "max_step")
+
+
 @dataclass(frozen=True)
 class Settings:
     """What the study runs. Defaults: the paper (PAPER.md, Table 2 and the analyses).
@@ -131,6 +135,8 @@ class Settings:
             gives no point, this is our choice, docs/study.md).
         model: MJCF file (None: the packaged arm).
         time_cap: the simulator's time cap [s] (None: its default, 5 s).
+        rtol, max_step: the integrator's tolerance and largest step [s] (None: the
+            simulator's defaults, 1e-7 and 0.02 s; docs/simulation.md).
         weight: the J_opt weight of the penalty mode (None: the paper's 0.01).
         constraint: "task" (default): every run constrained to stimulations whose rest posture
             fulfils the task within ``tol`` (J_total is J_opt); "penalty": the paper's eq. 7.
@@ -149,6 +155,8 @@ class Settings:
     point_height: float = 0.0
     model: str | None = None
     time_cap: float | None = None
+    rtol: float | None = None
+    max_step: float | None = None
     weight: float | None = None
     constraint: str = "task"
     tol: float = 0.005
@@ -171,11 +179,13 @@ class Settings:
                          ("fixed_duration", self.fixed_duration > 0),
                          ("point_height", True),
                          ("time_cap", self.time_cap is None or self.time_cap > 0),
+                         ("rtol", self.rtol is None or self.rtol > 0),
+                         ("max_step", self.max_step is None or self.max_step > 0),
                          ("weight", self.weight is None or self.weight >= 0)):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(float(v)) and ok):
                 raise ValueError(f"{name} must be a finite number"
-                                 f"{' > 0' if name in ('fixed_duration', 'time_cap') else ''}, "
+                                 f"{' > 0' if name in _POSITIVE else ''}, "
                                  f"got {v!r}")
 
     def to_dict(self) -> dict:
@@ -249,7 +259,9 @@ def task_of(run: StudyRun, settings: Settings, model: ArmModel) -> Task:
 
 
 def _sim(settings: Settings) -> dict:
-    return {} if settings.time_cap is None else {"time_cap": float(settings.time_cap)}
+    given = (("time_cap", settings.time_cap), ("rtol", settings.rtol),
+             ("timestep", settings.max_step))
+    return {k: float(v) for k, v in given if v is not None}
 
 
 def _cost_options(settings: Settings) -> dict:

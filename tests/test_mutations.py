@@ -160,6 +160,7 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
                  "--min-distance", "0.02", "--no-ard",
                  "--restarts", "4", "--seed", "5", "--batch", "2", "--weight", "0.02",
                  "--bar-distance", "0.45", "--duration", "free", "--time-cap", "0.4",
+                 "--rtol", "3e-7", "--max-step", "0.01",
                  "--constraint", "penalty", "--out", str(out), "--quiet", "--no-figures"]) == 0
     mcap, run = _only_run(out)
     c = run.config
@@ -168,8 +169,7 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     assert c["optimizer_settings"] == {"seed": 5, "beta": 1.5, "n_init": 3, "restarts": 4,
                                        "batch_size": 2, "min_distance": 0.02}
     assert c["cost_options"] == {"weight": 0.02}
-    # the integrator's settings are recorded by value (sim.DEFAULT_RTOL, DEFAULT_MAX_STEP)
-    assert c["duration"] is None and c["sim"] == {"time_cap": 0.4, "rtol": 1e-7, "timestep": 0.02}
+    assert c["duration"] is None and c["sim"] == {"time_cap": 0.4, "rtol": 3e-7, "timestep": 0.01}
     assert c["constraint"]["mode"] == "penalty"
     model = arm26.load_model()
     task = PointToManifold.for_model(model, bar_distance=0.45)
@@ -177,11 +177,14 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     ref = run_experiment(model, task=task, cost="eff", iters=3, n_init=3, beta=1.5, restarts=4,
                          seed=5, batch_size=2, ard=False, min_distance=0.02,
                          cost_options={"weight": 0.02},
-                         sim={"time_cap": 0.4}, constraint="penalty", out_dir=tmp_path / "ref",
+                         sim={"time_cap": 0.4, "rtol": 3e-7, "timestep": 0.01},
+                         constraint="penalty", out_dir=tmp_path / "ref",
                          fsync=False)
     assert [e["u"] for e in run.episodes] == ref.U.tolist()
     assert [e["J_total"] for e in run.episodes] == ref.J.tolist()
     assert max(run.trajectory(i).t[-1] for i in range(len(run))) <= 0.4 + 1e-9
+    assert {(run.trajectory(i).meta["rtol"], run.trajectory(i).meta["timestep"])
+            for i in range(len(run))} == {(3e-7, 0.01)}
 
     out = tmp_path / "b"
     assert main(["--model", str(model_path_setA), "--task", "point", "--target", "0.3", "0.1",
@@ -193,6 +196,8 @@ def test_every_run_option_reaches_the_run(tmp_path, model_path_setA, setA_model)
     assert run.model_sha256 == setA_model.sha256
     assert c["task"] == PointToPoint(target=(0.3, 0.1)).to_dict()
     assert (c["optimizer"], c["cost"], c["duration"], c["seed"]) == ("random", "jee", 0.25, 2)
+    # the integrator's defaults are recorded by value (sim.DEFAULT_RTOL, DEFAULT_MAX_STEP)
+    assert c["sim"] == {"rtol": 1e-7, "timestep": 0.02}
     assert c["constraint"]["mode"] == "task" and c["constraint"]["tol"] == 0.01
     ref = run_experiment(setA_model, task=PointToPoint(target=(0.3, 0.1)), cost="jee",
                          optimizer="random", iters=2, n_init=1, seed=2, duration=0.25,

@@ -205,3 +205,27 @@ def test_failure_is_a_status_not_an_exception(default_model):
                      plan.fopt)
     tr = plan.trajectory(u, buf["rec"], buf["ist"])
     assert tr.status == "failed:nonphysical"
+
+
+def test_recorded_settings_name_the_integrator_and_old_records_mean_the_old_defaults(
+        default_model):
+    """Trajectories record the integrator's settings by value; a record that names neither
+    (made before the defaults changed on 2026-12-17) is re-made with LEGACY_SETTINGS, by a
+    resumed run (experiment._simulate) and by replay --verify (simulation_settings)."""
+    from arm26 import sim
+    from arm26.experiment import _simulate
+    from arm26.recording.verify import simulation_settings
+
+    u = [0.3, 0.1, 0.2, 0.1, 0.3, 0.1]
+    tr = arm26.simulate(default_model, u, duration=0.05)
+    assert (tr.meta["rtol"], tr.meta["timestep"]) == (sim.DEFAULT_RTOL, sim.DEFAULT_MAX_STEP)
+    assert (sim.DEFAULT_RTOL, sim.DEFAULT_MAX_STEP) == (1e-7, 0.02)
+    assert sim.LEGACY_SETTINGS == {"rtol": 1e-6, "timestep": 0.005}
+    [old] = _simulate(default_model, np.array([u]), 0.05, {})
+    assert (old.meta["rtol"], old.meta["timestep"]) == (1e-6, 0.005)
+    assert old.meta["steps"] != tr.meta["steps"]                  # the settings took effect
+    tr.meta.update(rtol=1e-6, timestep=None)                     # as a file of before records it
+    assert simulation_settings(tr)["timestep"] == 0.005
+    assert sim.recorded_settings({"time_cap": 2.0}) == {"time_cap": 2.0, **sim.LEGACY_SETTINGS}
+    assert sim.recorded_settings({"rtol": 3e-7, "timestep": 0.01}) == {"rtol": 3e-7,
+                                                                      "timestep": 0.01}

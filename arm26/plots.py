@@ -207,8 +207,8 @@ def best_so_far(curves: Mapping[str, Sequence[float]] | Sequence[Sequence[float]
         ax.plot(k, mean, color="C0", label=f"mean of {len(items)} runs")
         ax.fill_between(k, mean - sd, mean + sd, color="C0", alpha=0.25, label="+- 1 sd")
     else:
-        for i, (label, c) in enumerate(items):
-            ax.plot(np.arange(1, c.size + 1), c, color=f"C{i}", label=label, drawstyle="steps-post")
+        for i, (name, c) in enumerate(items):  # not ``label``: that is the y axis's quantity
+            ax.plot(np.arange(1, c.size + 1), c, color=f"C{i}", label=name, drawstyle="steps-post")
     if n_init:
         ax.axvline(n_init + 0.5, color="0.5", ls=":", lw=1, label="end of initial design")
     if log and all(np.all(c[np.isfinite(c)] > 0) for _, c in items):

@@ -92,7 +92,7 @@ def _parser() -> argparse.ArgumentParser:
       help="how the task enters: 'task' (default) = a constraint: only stimulations whose rest "
       "posture puts the hand within --tol of the bar (or point) are tried, and J_opt is "
       "minimised; 'penalty' = the paper's eq. 7 literally, J_total = miss^2 + weight * J_opt "
-      "(in SI units most costs then stop 13-41 cm short of the bar, docs/study.md)")
+      "(in SI units most costs then stop 13-43 cm short of the bar, docs/study.md)")
     a("--tol", type=float, metavar="METRES",
       help="--constraint task: tolerance on the rest hand [m] (default 0.005)")
     a("--weight", type=float, help="--constraint penalty: weight of J_opt in J_total = miss^2 "

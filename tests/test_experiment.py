@@ -350,6 +350,12 @@ def test_plots_return_figures(default_model, tmp_path):
         assert out.stat().st_size > 1000
     fig, ax = plots.new_figure()
     assert plots.stimulations(res.best_u, default_model.muscle_names, ax=ax) is fig
+    # the y axis names the quantity, whatever the curves are called (a curve's name once
+    # leaked into it: "best je, bo, seed 0 so far")
+    for curves in (res.best_so_far, {"je, bo, seed 0": res.best_so_far},
+                   [res.best_so_far, res.best_so_far * 1.1]):
+        fig = plots.best_so_far(curves, label="J_opt")
+        assert fig.axes[0].get_ylabel() == "best J_opt so far"
     pts = plots.posture(default_model)
     assert pts.shape == (3, 2)
     np.testing.assert_allclose(pts[0], default_model.shoulder_xz, atol=1e-12)

@@ -285,6 +285,7 @@ def test_full_default_run(tmp_path):
     assert s["n_episodes"] == 610
     assert s["config"]["optimizer_settings"] == {"seed": 0, "beta": 1.0, "n_init": 10,
                                                  "restarts": 30, "batch_size": 1,
-                                                 "min_distance": 0.01}
+                                                 "min_distance": 0.01, "ard": True}
     assert s["config"]["duration"] is None
+    assert s["config"]["sim"] == {"rtol": 1e-7, "timestep": 0.02}
     print(f"full default run: {wall:.1f} s wall; timings {s['timings']}")

@@ -337,17 +337,6 @@ def _check_sim(sim: Mapping[str, Any] | None) -> dict:
     return sim
 
 
-def _resolved_sim(sim: dict) -> dict:
-    """sim with the integrator settings named (the defaults of today), so that the run file
-    says how its episodes were made even after a default changes (sim.recorded_settings)."""
-    from .sim import DEFAULT_MAX_STEP, DEFAULT_RTOL
-
-    out = dict(sim)
-    out["rtol"] = DEFAULT_RTOL if out.get("rtol") is None else out["rtol"]
-    out["timestep"] = DEFAULT_MAX_STEP if out.get("timestep") is None else out["timestep"]
-    return out
-
-
 def _check_duration(duration: Any) -> float | None:
     if duration is None:
         return None
@@ -396,11 +385,13 @@ def _make_config(model: ArmModel, task: Task, cost: str, optimizer: str, iters: 
             settings["polish_ftol"] = polish_ftol
     else:
         settings.update(chunk=chunk)
+    from .sim import named_settings  # imported here like this module's other uses of sim
+
     return {
         "cost": cost, "cost_options": cost_options, "optimizer": optimizer,
         "optimizer_settings": settings, "seed": seed, "iters": iters, "n_init": n_init,
         "budget": n_init + iters, "task": task.to_dict(), "duration": duration,
-        "sim": _resolved_sim(sim),
+        "sim": named_settings(sim),
         "model_path": None if model.path is None else str(model.path),
         "model_sha256": model.sha256,
         "j_total": ("task.constraint + 0.01 * J_opt" if constraint["mode"] == "penalty"

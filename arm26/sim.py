@@ -86,15 +86,27 @@ DEFAULT_MAX_STEP = 0.02
 LEGACY_SETTINGS = {"rtol": 1e-6, "timestep": 0.005}
 
 
-def recorded_settings(settings: dict) -> dict:
-    """The simulate keywords that re-make an episode or run from its recorded ``settings``
-    (a trajectory's meta or a run's ``sim``): a setting absent (or a timestep None) was the
-    default of its time, ``LEGACY_SETTINGS``, since arm26 records both since they changed."""
+def named_settings(settings: dict, defaults: dict | None = None) -> dict:
+    """``settings`` (simulate keywords) with both integrator settings named: one absent (or
+    None) is taken from ``defaults`` (None: today's DEFAULT_RTOL and DEFAULT_MAX_STEP). A run
+    records its ``sim`` this way, so that its file says how its episodes were made even after
+    a default changes."""
+    if defaults is None:
+        defaults = {"rtol": DEFAULT_RTOL, "timestep": DEFAULT_MAX_STEP}
     out = dict(settings)
-    for key, value in LEGACY_SETTINGS.items():
+    for key, value in defaults.items():
         if out.get(key) is None:
             out[key] = value
     return out
+
+
+def recorded_settings(settings: dict) -> dict:
+    """The simulate keywords that re-make an episode or run from its recorded ``settings``
+    (a trajectory's meta or a run's ``sim``): a record that names neither integrator setting
+    was made before they were recorded, with ``LEGACY_SETTINGS``."""
+    return named_settings(settings, LEGACY_SETTINGS)
+
+
 # Dormand-Prince 5(4) (Dormand & Prince 1980; Hairer, Norsett & Wanner, Solving ODEs I, II.5):
 # stage i is evaluated at y0 + h sum_j A[i, j] k_j; the 7th stage is the 5th-order solution
 # (first same as last); E holds b - b* for the embedded 4th-order error estimate.

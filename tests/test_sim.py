@@ -227,5 +227,7 @@ def test_recorded_settings_name_the_integrator_and_old_records_mean_the_old_defa
     tr.meta.update(rtol=1e-6, timestep=None)                     # as a file of before records it
     assert simulation_settings(tr)["timestep"] == 0.005
     assert sim.recorded_settings({"time_cap": 2.0}) == {"time_cap": 2.0, **sim.LEGACY_SETTINGS}
+    assert sim.named_settings({"time_cap": 2.0}) == {"time_cap": 2.0, "rtol": 1e-7,
+                                                     "timestep": 0.02}
     assert sim.recorded_settings({"rtol": 3e-7, "timestep": 0.01}) == {"rtol": 3e-7,
                                                                       "timestep": 0.01}

@@ -1,4 +1,5 @@
-"""python -m arm26.bench {sim,bo,record,statics} [options]: performance figures, as ratios.
+"""python -m arm26.bench {sim,bo,record,statics,run,study} [options]: performance figures,
+as ratios.
 
 Every figure is measured in one process against a baseline run in the same process, because
 these machines are shared and noisy:
@@ -18,6 +19,9 @@ these machines are shared and noisy:
   (arm26/bench_bo.py).
 * ``record``: recording overhead and bytes per episode (arm26/bench_record.py).
 * ``statics``: the rest-posture map against one episode's simulation (arm26/bench_statics.py).
+* ``run``: ``python -m arm26.run --cost je`` against ``--constraint penalty``, alternated, and
+  ``study``: ``python -m arm26.paper --jobs 2``, each timed as a child process, with a machine
+  probe before and after (arm26/bench_run.py).
 """
 
 from __future__ import annotations
@@ -197,7 +201,11 @@ def main(argv: list[str] | None = None) -> int:
     if what == "statics":
         from .bench_statics import main as statics
         return statics(rest)
-    print(f"unknown benchmark {what!r}; choose sim, bo, record or statics", file=sys.stderr)
+    if what in ("run", "study"):
+        from . import bench_run
+        return bench_run.bench_run(rest) if what == "run" else bench_run.bench_study(rest)
+    print(f"unknown benchmark {what!r}; choose sim, bo, record, statics, run or study",
+          file=sys.stderr)
     return 2
 
 

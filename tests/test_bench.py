@@ -3,6 +3,8 @@ live in the benchmarks, not in tests)."""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from arm26.bench import main
@@ -45,3 +47,76 @@ def test_bench_record_without_the_run(capsys, tmp_path):
 @pytest.mark.parametrize("argv", [[], ["nope"]])
 def test_bench_usage(argv, capsys):
     assert main(argv) == 2
+
+
+# --------------------------------------------------------------------------- bench run / study
+TINY_STUDY = ["--iters", "2", "--init", "2", "--repeats", "2", "--compare", "2", "--time-cap",
+              "0.3", "--fixed-duration", "0.3", "--quiet", "--constraint", "penalty"]
+# (penalty mode, as in test_paper.py: 0.3 s movements never arrive at their rest posture)
+
+
+def test_bench_run_tiny(capsys):
+    """Both modes run as child processes; a small budget is timed but not judged."""
+    assert main(["run", "--iters", "1", "--init", "2", "--repeat", "1", "--check"]) == 0
+    out = capsys.readouterr().out
+    for row in ("machine probe", "task #1", "penalty #1", "task / penalty, per repeat",
+                "target <= 60 s: applies to the default budget, not checked"):
+        assert row in out
+    line = next(x for x in out.splitlines() if x.strip().startswith("task #1"))
+    assert line.split()[-1] == "0"                    # missed episodes of the task-mode run
+
+
+def test_bench_study_tiny(capsys, tmp_path):
+    from arm26.study import Settings, plan
+
+    out = tmp_path / "s"
+    assert main(["study", "--out", str(out), *TINY_STUDY]) == 0
+    text = capsys.readouterr().out
+    n = len(plan(Settings(iters=2, n_init=2, repeats=2, compare=2, time_cap=0.3,
+                          fixed_duration=0.3, constraint="penalty")))
+    assert f"its {n} runs" in text and "jobs x wall / sum of the runs" in text
+    assert "applies to the full task-mode study with --jobs 2, not checked" in text
+    assert len(list((out / "runs").glob("*.json"))) == n and (out / "study.json").is_file()
+    with pytest.raises(SystemExit) as exc:                 # it would continue, not be timed
+        main(["study", "--out", str(out), *TINY_STUDY])
+    assert exc.value.code == 2
+
+
+def test_target_line():
+    from arm26.bench_run import target_line
+
+    assert target_line(59.0, 60.0, "s", True, "x") == ("  target <= 60 s: met", True)
+    assert target_line(61.0, 60.0, "s", True, "x") == ("  target <= 60 s: MISSED", False)
+    assert target_line(61.0, 60.0, "s", False, "x")[1] is True
+
+
+def test_run_and_study_summaries(tmp_path):
+    from arm26.bench_run import run_summary, study_summary
+
+    timings = {"simulate": 20.0, "optimizer": 25.0, "record": 4.0, "cost": 1.0, "total": 51.0}
+    (tmp_path / "a.json").write_text(json.dumps(
+        {"timings": timings, "best": {"J_total": 7.03}, "n_episodes": 610, "n_missed": 3}))
+    s = run_summary(tmp_path)
+    assert s["optimizer"] == 25.0 and s["best_J"] == 7.03 and s["missed"] == 3
+    (tmp_path / "b.json").write_text(json.dumps({"timings": {"total": 9.0}}))
+    assert study_summary(tmp_path) == {"n": 2, "sum": 60.0, "max": 51.0, "min": 9.0}
+    with pytest.raises(RuntimeError, match="expected one run JSON, found 2"):
+        run_summary(tmp_path)
+    with pytest.raises(RuntimeError, match="no run JSON"):
+        study_summary(tmp_path / "empty")
+
+
+def test_timed_command_failure_names_the_command():
+    from arm26.bench_run import timed_command
+
+    with pytest.raises(RuntimeError, match=r"arm26.run --cost nope exited with 2"):
+        timed_command(["arm26.run", "--cost", "nope"])
+
+
+@pytest.mark.parametrize("argv", [["run", "--repeat", "0"], ["run", "--init", "0"],
+                                  ["study", "--jobs", "0"], ["study", "--report-only"],
+                                  ["study", "--shard", "0/2"]])
+def test_bench_run_and_study_usage(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2

@@ -1,0 +1,243 @@
+"""``python -m arm26.bench run`` and ``python -m arm26.bench study``: the wall time of the main
+job and of the whole study, the commands themselves (issue 11, item 5).
+
+Each command is run as a child process, exactly as a user types it, and timed from outside
+(wall time, and the CPU time of the child and its workers). Its phases (simulation, optimiser,
+recording, costs) come from the JSON the run writes (``timings``).
+
+* ``run``: ``python -m arm26.run --cost je`` (the task-mode default) against the baseline
+  ``--constraint penalty`` (the literal eq. 7: same simulator, budget and recorder, no
+  constrained ask), alternated ``--repeat`` times (which goes first alternates too), so that a
+  change of the machine's speed during the measurement falls on both. Reported: every run, the
+  medians, and the median of the per-repeat ratios task / penalty. Target: the median task-mode
+  run at most 60 s, checked only for the default budget.
+* ``study``: ``python -m arm26.paper --jobs 2`` (task mode; ``--quick`` or the budget options
+  for a smaller one; ``--constraint penalty`` for the literal study) into ``--out`` (default: a
+  temporary folder, removed afterwards; the full study writes ~2.5 GB). Reported: the wall time,
+  the sum of its runs' own times and their ratio, ``jobs x wall / sum`` (1.0: no core idle;
+  what the scheduling of the runs over the jobs loses). Target: the full task-mode study at most
+  20 min with ``--jobs 2``.
+
+Both print a machine probe before and after, the time of a bare MuJoCo Euler ``mj_step`` on the
+arm (``bench sim``'s baseline): this shared virtual machine's speed changes by up to ~1.4x
+within an evening (docs/run.md), and the probe says in which state a figure was taken. The
+``wall / probe`` figure (in millions of bare steps) compares sittings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+#: Targets of issue 11, item 5 [s].
+TARGET_RUN = 60.0
+TARGET_STUDY = 20 * 60.0
+PHASES = ("simulate", "optimizer", "record", "cost")
+
+
+def machine_probe(repeat: int = 3, steps: int = 20000) -> float:
+    """Microseconds of one bare Euler ``mj_step`` of the packaged arm (best of ``repeat``)."""
+    import mujoco
+
+    import arm26
+
+    from .bench import _bare_step_us
+
+    m = copy.copy(arm26.load_model().mj_model)
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    return _bare_step_us(m, steps, repeat)
+
+
+def _cpu_children() -> float | None:
+    try:
+        import resource
+    except ImportError:                       # not on this platform
+        return None
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def timed_command(argv: Sequence[str], *, show_progress: bool = False) -> dict:
+    """Run ``python -m <argv>`` in a child process: {"wall", "cpu" (None if unknown),
+    "stdout"}. ``show_progress``: its stderr goes to this terminal. RuntimeError with the end of
+    its error output if it fails."""
+    cpu0, t0 = _cpu_children(), time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", *argv], text=True, stdin=subprocess.DEVNULL,
+                          stdout=subprocess.PIPE,
+                          stderr=None if show_progress else subprocess.PIPE)
+    wall, cpu1 = time.perf_counter() - t0, _cpu_children()
+    if proc.returncode != 0:
+        tail = "\n".join((proc.stderr or proc.stdout or "").strip().splitlines()[-15:])
+        raise RuntimeError(f"python -m {' '.join(argv)} exited with {proc.returncode}"
+                           + (f":\n{tail}" if tail else ""))
+    return {"wall": wall, "cpu": None if cpu0 is None else cpu1 - cpu0, "stdout": proc.stdout}
+
+
+def target_line(value: float, target: float, unit: str, checked: bool, why: str) -> tuple[str,
+                                                                                        bool]:
+    """(the report's target line, met); a target that does not apply counts as met."""
+    if not checked:
+        return f"  target <= {target:g} {unit}: applies to {why}, not checked", True
+    met = value <= target
+    return f"  target <= {target:g} {unit}: {'met' if met else 'MISSED'}", met
+
+
+def run_summary(out: Path) -> dict:
+    """The timings, best J_total and counts of the one run JSON in ``out``."""
+    found = sorted(out.glob("*.json"))
+    if len(found) != 1:
+        raise RuntimeError(f"{out}: expected one run JSON, found {len(found)}")
+    d = json.loads(found[0].read_text())
+    return {**{k: float(d["timings"].get(k, 0.0)) for k in (*PHASES, "total")},
+            "best_J": float(d["best"]["J_total"]), "episodes": int(d["n_episodes"]),
+            "missed": int(d.get("n_missed") or 0)}
+
+
+def _header(name: str) -> str:
+    import mujoco
+
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
+    return (f"arm26.bench {name}  |  {platform.processor() or platform.machine()}, "
+            f"{os.cpu_count()} cores, Python {platform.python_version()}, MuJoCo "
+            f"{mujoco.__version__}; load average {load}")
+
+
+def _probe_line(before: float, after: float) -> str:
+    return (f"machine probe (bare Euler mj_step of the arm): {before:.2f} us before, "
+            f"{after:.2f} us after ({after / before:.2f}x)")
+
+
+def _run_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m arm26.bench run",
+                                description="Wall time of python -m arm26.run --cost je "
+                                            "against --constraint penalty, alternated.")
+    p.add_argument("--cost", default="je", help="cost key (default je)")
+    p.add_argument("--repeat", type=int, default=2,
+                   help="pairs of runs, task mode and baseline (default 2)")
+    p.add_argument("--no-baseline", action="store_true",
+                   help="time the task-mode run only (no ratio)")
+    p.add_argument("--iters", type=int, help="BO iterations (default: the run's, 600)")
+    p.add_argument("--init", type=int, help="initial design (default: the run's, 10)")
+    p.add_argument("--check", action="store_true", help="exit 1 if the target is missed")
+    return p
+
+
+def bench_run(argv: list[str]) -> int:
+    p = _run_parser()
+    args = p.parse_args(argv)
+    if args.repeat < 1 or (args.iters is not None and args.iters < 0) or (
+            args.init is not None and args.init < 1):
+        p.error("--repeat and --init must be >= 1, --iters >= 0")
+    budget = [x for k, v in (("--iters", args.iters), ("--init", args.init)) if v is not None
+              for x in (k, str(v))]
+    default_budget = not budget
+    modes = ["task"] if args.no_baseline else ["task", "penalty"]
+    print(_header("run"))
+    print(f"python -m arm26.run --cost {args.cost} {' '.join(budget)}".rstrip()
+          + ("" if args.no_baseline else ", and the same with --constraint penalty")
+          + f"; {args.repeat} repeat(s), alternated")
+    before = machine_probe()
+    rows: list[tuple[str, int, dict]] = []
+    with tempfile.TemporaryDirectory(prefix="arm26-bench-run-") as scratch:
+        for r in range(args.repeat):
+            for mode in modes if r % 2 == 0 else modes[::-1]:
+                out = Path(scratch) / f"{mode}{r}"
+                t = timed_command(["arm26.run", "--cost", args.cost, "--constraint", mode,
+                                   *budget, "--out", str(out), "--quiet"])
+                rows.append((mode, r, {**t, **run_summary(out)}))
+                shutil.rmtree(out)
+    after = machine_probe()
+    print(_probe_line(before, after))
+    print()
+    print(f"  {'run':18s} {'wall s':>7s} {'cpu s':>7s} {'sim s':>7s} {'opt s':>7s} "
+          f"{'rec s':>7s} {'cost s':>7s} {'best J_total':>13s} {'missed':>6s}")
+    for mode, r, t in rows:
+        cpu = "n/a" if t["cpu"] is None else f"{t['cpu']:.1f}"
+        print(f"  {mode + ' #' + str(r + 1):18s} {t['wall']:7.1f} {cpu:>7s} "
+              + " ".join(f"{t[k]:7.1f}" for k in PHASES)
+              + f" {t['best_J']:13.6g} {t['missed']:6d}")
+    task = [t["wall"] for mode, _, t in rows if mode == "task"]
+    median = statistics.median(task)
+    print()
+    print(f"  task mode, median wall time: {median:.1f} s "
+          f"({median / before:.2f} M bare steps at the first probe)")
+    if not args.no_baseline:
+        by = {(mode, r): t["wall"] for mode, r, t in rows}
+        ratios = [by["task", r] / by["penalty", r] for r in range(args.repeat)]
+        print(f"  task / penalty, per repeat: {', '.join(f'{x:.2f}' for x in ratios)}; "
+              f"median {statistics.median(ratios):.2f}x")
+    line, met = target_line(median, TARGET_RUN, "s", default_budget, "the default budget")
+    print(line)
+    return 1 if args.check and not met else 0
+
+
+def study_summary(runs: Path) -> dict:
+    """Sum, largest and count of the runs' own times (``timings.total``) in ``runs/``."""
+    totals = []
+    for f in sorted(runs.glob("*.json")):
+        t = json.loads(f.read_text()).get("timings", {}).get("total")
+        if t is not None:
+            totals.append(float(t))
+    if not totals:
+        raise RuntimeError(f"{runs}: no run JSON with timings")
+    return {"n": len(totals), "sum": sum(totals), "max": max(totals), "min": min(totals)}
+
+
+def _study_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m arm26.bench study",
+                                description="Wall time of python -m arm26.paper --jobs 2.")
+    p.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
+    p.add_argument("--out", help="study folder, kept (default: a temporary one, removed)")
+    p.add_argument("--check", action="store_true", help="exit 1 if the target is missed")
+    return p
+
+
+def bench_study(argv: list[str]) -> int:
+    """``argv``: the options above; every other option goes to ``python -m arm26.paper``."""
+    p = _study_parser()
+    args, paper_args = p.parse_known_args(argv)
+    if args.jobs < 1:
+        p.error("--jobs must be >= 1")
+    if "--report-only" in paper_args or "--shard" in paper_args or "--list" in paper_args:
+        p.error("--report-only, --shard and --list make no study to time")
+    budget = {"--quick", "--iters", "--init", "--repeats", "--compare", "--time-cap",
+              "--fixed-duration"}
+    full = not budget & {a.split("=")[0] for a in paper_args} and not any(
+        "penalty" in a for a in paper_args)
+    print(_header("study"))
+    with tempfile.TemporaryDirectory(prefix="arm26-bench-study-") as scratch:
+        out = Path(args.out) if args.out else Path(scratch) / "study"
+        if out.exists() and any(out.iterdir()):
+            p.error(f"--out {out} is not empty: the study would continue, not be timed")
+        cmd = ["arm26.paper", "--out", str(out), "--jobs", str(args.jobs), *paper_args]
+        print(f"python -m {' '.join(cmd)}", flush=True)
+        before = machine_probe()
+        t = timed_command(cmd, show_progress=True)
+        after = machine_probe()
+        s = study_summary(out / "runs")
+    if args.out:                                   # its summary and the files it wrote
+        print(t["stdout"], end="")
+    print()
+    print(_probe_line(before, after))
+    cpu = "" if t["cpu"] is None else f", {t['cpu']:.0f} s of CPU"
+    print(f"  study: {t['wall']:.0f} s wall ({t['wall'] / 60:.1f} min{cpu}; "
+          f"{t['wall'] / before:.1f} M bare steps at the first probe)")
+    print(f"  its {s['n']} runs: {s['sum']:.0f} s in all, {s['min']:.1f}-{s['max']:.1f} s each "
+          f"(mean {s['sum'] / s['n']:.1f} s)")
+    print(f"  jobs x wall / sum of the runs: {args.jobs * t['wall'] / s['sum']:.2f} "
+          "(1.00: no core idle; above: start-up, report and an idle core at the end)")
+    line, met = target_line(t["wall"] / 60, TARGET_STUDY / 60, "min", full and args.jobs == 2,
+                            "the full task-mode study with --jobs 2")
+    print(line)
+    return 1 if args.check and not met else 0

@@ -84,6 +84,10 @@ DEFAULT_MAX_STEP = 0.02
 #: trajectory that does not name a setting was made with these (arm26.experiment and
 #: arm26.recording.verify use them to resume and to re-simulate such files as they were made).
 LEGACY_SETTINGS = {"rtol": 1e-6, "timestep": 0.005}
+#: The convergence study's tight reference (rtol 1e-8, steps of at most 0.5 ms; against rtol
+#: 1e-9 and 0.25 ms it moves the costs by 0.001-0.003 %): what tools/convergence_study.py,
+#: tools/cost_table.py and the cost tests compare the defaults with.
+REFERENCE_SETTINGS = {"rtol": 1e-8, "timestep": 0.0005}
 
 
 def named_settings(settings: dict, defaults: dict | None = None) -> dict:

@@ -343,10 +343,11 @@ def test_costs_match_a_tight_reference_at_an_elbow_limit_impact(default_model):
     the elbow into its soft limit has every cost within 1 % of a run at rtol 1e-8 with steps of
     at most 0.5 ms at the defaults (measured 0.008 %), while the defaults before 2026-12-17
     (sim.LEGACY_SETTINGS: rtol 1e-6, 5 ms) put hj 4.0 % off: the case that changed them."""
-    from arm26.sim import LEGACY_SETTINGS
+    from arm26.sim import LEGACY_SETTINGS, REFERENCE_SETTINGS
 
     u = np.random.default_rng(7).uniform(size=(100, 6))[56]
-    reference = {"rtol": 1e-8, "timestep": 0.0005}
+    reference = dict(REFERENCE_SETTINGS)
+    assert reference == {"rtol": 1e-8, "timestep": 0.0005}      # docs/simulation.md's table
     assert max(relative_differences(default_model, u, {}, reference).values()) < 1e-3
     assert relative_differences(default_model, u, LEGACY_SETTINGS, reference)["hj"] > 0.02
 

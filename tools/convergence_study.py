@@ -23,8 +23,9 @@ import numpy as np
 
 import arm26
 from arm26 import costs
+from arm26.sim import REFERENCE_SETTINGS
 
-REFERENCE = (1e-8, 0.0005)
+REFERENCE = (REFERENCE_SETTINGS["rtol"], REFERENCE_SETTINGS["timestep"])
 CANDIDATES = ((1e-6, 0.005), (1e-6, 0.02), (1e-7, 0.005), (1e-7, 0.01), (1e-7, 0.02),
               (1e-7, 0.04))
 

@@ -17,11 +17,12 @@ from pathlib import Path
 
 import arm26
 from arm26 import costs
+from arm26.sim import REFERENCE_SETTINGS
 from arm26.tasks import PointToManifold
 
 REFERENCE_U = (0.6, 0.08, 0.03, 0.25, 0.16, 0.1)
 #: The tight reference of tools/convergence_study.py: rtol, largest step [s].
-FINE = {"rtol": 1e-8, "timestep": 0.0005}
+FINE = dict(REFERENCE_SETTINGS)
 DOC = Path(__file__).resolve().parents[1] / "docs" / "costs.md"
 START, END = "<!-- cost-table:start -->", "<!-- cost-table:end -->"
 PRINCIPLES = {

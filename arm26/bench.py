@@ -203,7 +203,11 @@ def main(argv: list[str] | None = None) -> int:
         return statics(rest)
     if what in ("run", "study"):
         from . import bench_run
-        return bench_run.bench_run(rest) if what == "run" else bench_run.bench_study(rest)
+        try:
+            return bench_run.bench_run(rest) if what == "run" else bench_run.bench_study(rest)
+        except RuntimeError as exc:                 # a command it timed failed
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
     print(f"unknown benchmark {what!r}; choose sim, bo, record, statics, run or study",
           file=sys.stderr)
     return 2

@@ -148,25 +148,27 @@ def bench_run(argv: list[str]) -> int:
           + ("" if args.no_baseline else ", and the same with --constraint penalty")
           + f"; {args.repeat} repeat(s), alternated")
     before = machine_probe()
+    print(f"machine probe (bare Euler mj_step of the arm): {before:.2f} us")
+    print()
+    print(f"  {'run':18s} {'wall s':>7s} {'cpu s':>7s} {'sim s':>7s} {'opt s':>7s} "
+          f"{'rec s':>7s} {'cost s':>7s} {'best J_total':>13s} {'missed':>6s}", flush=True)
     rows: list[tuple[str, int, dict]] = []
     with tempfile.TemporaryDirectory(prefix="arm26-bench-run-") as scratch:
         for r in range(args.repeat):
-            for mode in modes if r % 2 == 0 else modes[::-1]:
+            for mode in modes if r % 2 == 0 else modes[::-1]:   # each row as its run ends
                 out = Path(scratch) / f"{mode}{r}"
                 t = timed_command(["arm26.run", "--cost", args.cost, "--constraint", mode,
                                    *budget, "--out", str(out), "--quiet"])
-                rows.append((mode, r, {**t, **run_summary(out)}))
+                t.update(run_summary(out))
                 shutil.rmtree(out)
+                rows.append((mode, r, t))
+                cpu = "n/a" if t["cpu"] is None else f"{t['cpu']:.1f}"
+                print(f"  {mode + ' #' + str(r + 1):18s} {t['wall']:7.1f} {cpu:>7s} "
+                      + " ".join(f"{t[k]:7.1f}" for k in PHASES)
+                      + f" {t['best_J']:13.6g} {t['missed']:6d}", flush=True)
     after = machine_probe()
-    print(_probe_line(before, after))
     print()
-    print(f"  {'run':18s} {'wall s':>7s} {'cpu s':>7s} {'sim s':>7s} {'opt s':>7s} "
-          f"{'rec s':>7s} {'cost s':>7s} {'best J_total':>13s} {'missed':>6s}")
-    for mode, r, t in rows:
-        cpu = "n/a" if t["cpu"] is None else f"{t['cpu']:.1f}"
-        print(f"  {mode + ' #' + str(r + 1):18s} {t['wall']:7.1f} {cpu:>7s} "
-              + " ".join(f"{t[k]:7.1f}" for k in PHASES)
-              + f" {t['best_J']:13.6g} {t['missed']:6d}")
+    print(_probe_line(before, after))
     task = [t["wall"] for mode, _, t in rows if mode == "task"]
     median = statistics.median(task)
     print()

@@ -106,11 +106,15 @@ def test_run_and_study_summaries(tmp_path):
         study_summary(tmp_path / "empty")
 
 
-def test_timed_command_failure_names_the_command():
+def test_timed_command_failure_names_the_command(capsys):
     from arm26.bench_run import timed_command
 
     with pytest.raises(RuntimeError, match=r"arm26.run --cost nope exited with 2"):
         timed_command(["arm26.run", "--cost", "nope"])
+    assert main(["run", "--cost", "nope", "--iters", "1", "--init", "2", "--repeat", "1"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: python -m arm26.run --cost nope --constraint task") and (
+        "exited with 2" in err)
 
 
 @pytest.mark.parametrize("argv", [["run", "--repeat", "0"], ["run", "--init", "0"],

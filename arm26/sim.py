@@ -76,6 +76,8 @@ _IO_HP, _IO_HV, _IO_HOLD, _IO_FIXED, _IO_WINDOW, _IO_CAP, _IO_FORCES = range(7)
 # float options (fopt) slots
 _FO_SDT, _FO_THR, _FO_RTOL, _FO_HMAX, _FO_HMIN = range(5)
 _VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
+#: mjMAXVAL of mujoco/mjmodel.h: mju_isBad's bound on a control (and on qpos, qvel, qacc).
+_MJ_MAXVAL = 1e10
 #: Relative tolerance and largest integration step [s] by default (docs/simulation.md: the
 #: convergence study against a tight reference, 2026-12-17).
 DEFAULT_RTOL = 1e-7
@@ -248,6 +250,15 @@ def _muscles(P, u, ys, scratch, tid, aid, cols, ten_len, ten_vel, ten_j, jidx, s
     for i in range(4):
         if not math.isfinite(ys[i]):
             ist[_ST_FAIL] = _NONFINITE
+    # MuJoCo's acceleration stage sets every control to 0 when one is NaN or beyond mjMAXVAL
+    # (mj_fwdActuation), and prints "Nan, Inf or huge value in CTRL ... The simulation is
+    # unstable" once per MjData. In practice that is a trial stage whose muscle state is
+    # non-finite (flagged above), which the step then rejects; doing the same here gives the
+    # same qacc, bit for bit, without the alarming message in every study's log.
+    for i in range(ctrl.shape[0]):
+        if not abs(ctrl[i]) <= _MJ_MAXVAL:
+            ctrl[:] = 0.0
+            break
     if sample:
         hp = iopt[_IO_HP]
         hv = iopt[_IO_HV]

@@ -231,3 +231,20 @@ def test_recorded_settings_name_the_integrator_and_old_records_mean_the_old_defa
                                                      "timestep": 0.02}
     assert sim.recorded_settings({"rtol": 3e-7, "timestep": 0.01}) == {"rtol": 3e-7,
                                                                       "timestep": 0.01}
+
+
+def test_a_rejected_trial_stage_with_a_bad_force_leaves_mujoco_silent(capfd, monkeypatch,
+                                                                      tmp_path):
+    """A stimulation whose integration tries a stage with non-finite muscle forces (seed 0,
+    draw 114 of uniform^3): arm26 zeroes every control there as MuJoCo's mj_fwdActuation would,
+    so MuJoCo neither prints "Nan, Inf or huge value in CTRL ... unstable" (it did, once per
+    MjData, before) nor appends it to a MUJOCO_LOG.TXT in the working directory."""
+    monkeypatch.chdir(tmp_path)
+    u = np.random.default_rng(0).uniform(size=(150, 6))[114] ** 3
+    model = arm26.load_model()                    # a fresh MjData: MuJoCo warns once per one
+    traj = arm26.simulate(model, u, threads=1)
+    assert traj.status in ("ok", "not_settled") and traj.meta["rejected_steps"] > 0
+    assert arm26.simulate(model, u, threads=2).q.tobytes() == traj.q.tobytes()
+    captured = capfd.readouterr()
+    assert "CTRL" not in captured.err + captured.out
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()

@@ -205,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
         from . import bench_run
         try:
             return bench_run.bench_run(rest) if what == "run" else bench_run.bench_study(rest)
+        except (KeyboardInterrupt, bench_run.Interrupted):
+            print("interrupted: nothing measured", file=sys.stderr)
+            return 130
         except RuntimeError as exc:                 # a command it timed failed
             print(f"error: {exc}", file=sys.stderr)
             return 1

@@ -68,6 +68,10 @@ def _cpu_children() -> float | None:
     return r.ru_utime + r.ru_stime
 
 
+class Interrupted(RuntimeError):
+    """The timed command was interrupted (Ctrl-C: its exit code 130)."""
+
+
 def timed_command(argv: Sequence[str], *, show_progress: bool = False) -> dict:
     """Run ``python -m <argv>`` in a child process: {"wall", "cpu" (None if unknown),
     "stdout"}. ``show_progress``: its stderr goes to this terminal. RuntimeError with the end of
@@ -77,6 +81,8 @@ def timed_command(argv: Sequence[str], *, show_progress: bool = False) -> dict:
                           stdout=subprocess.PIPE,
                           stderr=None if show_progress else subprocess.PIPE)
     wall, cpu1 = time.perf_counter() - t0, _cpu_children()
+    if proc.returncode in (130, -2):                  # Ctrl-C reached the child too
+        raise Interrupted(f"python -m {' '.join(argv)} was interrupted")
     if proc.returncode != 0:
         tail = "\n".join((proc.stderr or proc.stdout or "").strip().splitlines()[-15:])
         raise RuntimeError(f"python -m {' '.join(argv)} exited with {proc.returncode}"
@@ -225,7 +231,14 @@ def bench_study(argv: list[str]) -> int:
         cmd = ["arm26.paper", "--out", str(out), "--jobs", str(args.jobs), *paper_args]
         print(f"python -m {' '.join(cmd)}", flush=True)
         before = machine_probe()
-        t = timed_command(cmd, show_progress=True)
+        try:
+            t = timed_command(cmd, show_progress=True)
+        except Interrupted:
+            if args.out:                               # the runs made so far are kept there
+                print(f"interrupted: continue the study (untimed) with python -m arm26.paper "
+                      f"--out {out} --jobs {args.jobs} {' '.join(paper_args)}".rstrip(),
+                      file=sys.stderr)
+            raise
         after = machine_probe()
         s = study_summary(out / "runs")
     if args.out:                                   # its summary and the files it wrote

@@ -124,3 +124,22 @@ def test_bench_run_and_study_usage(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2
+
+
+def test_an_interrupted_command_is_reported_not_measured(monkeypatch, capsys, tmp_path):
+    """Ctrl-C reaches the timed child too (exit 130): the bench says so and exits 130; a study
+    with --out is told how to continue."""
+    import subprocess
+
+    from arm26 import bench_run
+
+    def interrupted(cmd, **kw):
+        return subprocess.CompletedProcess(cmd, 130, stdout="", stderr="")
+
+    monkeypatch.setattr(bench_run.subprocess, "run", interrupted)
+    assert main(["run", "--iters", "1", "--init", "2", "--repeat", "1"]) == 130
+    assert "interrupted: nothing measured" in capsys.readouterr().err
+    out = tmp_path / "s"
+    assert main(["study", "--out", str(out), "--quick"]) == 130
+    err = capsys.readouterr().err
+    assert f"python -m arm26.paper --out {out} --jobs 2 --quick" in err

@@ -19,9 +19,11 @@ recording, costs) come from the JSON the run writes (``timings``).
   20 min with ``--jobs 2``.
 
 Both print a machine probe before and after, the time of a bare MuJoCo Euler ``mj_step`` on the
-arm (``bench sim``'s baseline): this shared virtual machine's speed changes by up to ~1.4x
-within an evening (docs/run.md), and the probe says in which state a figure was taken. The
-``wall / probe`` figure (in millions of bare steps) compares sittings.
+arm (``bench sim``'s baseline), and the wall time in units of it (millions of bare steps): this
+shared virtual machine's speed changed by up to ~1.4x within an evening (docs/run.md). The
+probe documents a sitting's single-core speed; it cannot see contention that comes and goes
+during a run, so the ratio against the baseline timed in the same sitting is the figure to
+compare between sittings.
 """
 
 from __future__ import annotations
@@ -202,6 +204,17 @@ def study_summary(runs: Path) -> dict:
     return {"n": len(totals), "sum": sum(totals), "max": max(totals), "min": min(totals)}
 
 
+def _option(argv: Sequence[str], name: str) -> str | None:
+    """The value given to ``name`` in ``argv`` (``name V`` or ``name=V``; the last wins)."""
+    value = None
+    for i, a in enumerate(argv):
+        if a == name and i + 1 < len(argv):
+            value = argv[i + 1]
+        elif a.startswith(name + "="):
+            value = a.split("=", 1)[1]
+    return value
+
+
 def _study_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m arm26.bench study",
                                 description="Wall time of python -m arm26.paper --jobs 2.")
@@ -221,8 +234,8 @@ def bench_study(argv: list[str]) -> int:
         p.error("--report-only, --shard and --list make no study to time")
     budget = {"--quick", "--iters", "--init", "--repeats", "--compare", "--time-cap",
               "--fixed-duration"}
-    full = not budget & {a.split("=")[0] for a in paper_args} and not any(
-        "penalty" in a for a in paper_args)
+    full = (not budget & {a.split("=")[0] for a in paper_args}
+            and _option(paper_args, "--constraint") in (None, "task"))
     print(_header("study"))
     with tempfile.TemporaryDirectory(prefix="arm26-bench-study-") as scratch:
         out = Path(args.out) if args.out else Path(scratch) / "study"

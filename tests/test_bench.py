@@ -143,3 +143,11 @@ def test_an_interrupted_command_is_reported_not_measured(monkeypatch, capsys, tm
     assert main(["study", "--out", str(out), "--quick"]) == 130
     err = capsys.readouterr().err
     assert f"python -m arm26.paper --out {out} --jobs 2 --quick" in err
+
+
+def test_option_value():
+    from arm26.bench_run import _option
+
+    assert _option(["--constraint", "penalty"], "--constraint") == "penalty"
+    assert _option(["--quiet", "--constraint=task"], "--constraint") == "task"
+    assert _option(["--model", "penalty.xml"], "--constraint") is None

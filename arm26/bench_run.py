@@ -149,7 +149,7 @@ def bench_run(argv: list[str]) -> int:
         p.error("--repeat and --init must be >= 1, --iters >= 0")
     budget = [x for k, v in (("--iters", args.iters), ("--init", args.init)) if v is not None
               for x in (k, str(v))]
-    default_budget = not budget
+    default_run = not budget and args.cost == "je"
     modes = ["task"] if args.no_baseline else ["task", "penalty"]
     print(_header("run"))
     print(f"python -m arm26.run --cost {args.cost} {' '.join(budget)}".rstrip()
@@ -187,7 +187,8 @@ def bench_run(argv: list[str]) -> int:
         ratios = [by["task", r] / by["penalty", r] for r in range(args.repeat)]
         print(f"  task / penalty, per repeat: {', '.join(f'{x:.2f}' for x in ratios)}; "
               f"median {statistics.median(ratios):.2f}x")
-    line, met = target_line(median, TARGET_RUN, "s", default_budget, "the default budget")
+    line, met = target_line(median, TARGET_RUN, "s", default_run,
+                            "the default run (cost je, the default budget)")
     print(line)
     return 1 if args.check and not met else 0
 
@@ -217,7 +218,9 @@ def _option(argv: Sequence[str], name: str) -> str | None:
 
 def _study_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m arm26.bench study",
-                                description="Wall time of python -m arm26.paper --jobs 2.")
+                                description="Wall time of python -m arm26.paper --jobs 2.",
+                                epilog="Every other option goes to python -m arm26.paper "
+                                       "(--quick, --iters N, --constraint penalty, ...).")
     p.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
     p.add_argument("--out", help="study folder, kept (default: a temporary one, removed)")
     p.add_argument("--check", action="store_true", help="exit 1 if the target is missed")

@@ -60,7 +60,8 @@ def test_bench_run_tiny(capsys):
     assert main(["run", "--iters", "1", "--init", "2", "--repeat", "1", "--check"]) == 0
     out = capsys.readouterr().out
     for row in ("machine probe", "task #1", "penalty #1", "task / penalty, per repeat",
-                "target <= 60 s: applies to the default budget, not checked"):
+                "target <= 60 s: applies to the default run (cost je, the default budget), "
+                "not checked"):
         assert row in out
     line = next(x for x in out.splitlines() if x.strip().startswith("task #1"))
     assert line.split()[-1] == "0"                    # missed episodes of the task-mode run

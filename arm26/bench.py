@@ -74,11 +74,11 @@ def bench_sim(argv: list[str]) -> int:
     arm26.simulate(model, U[0], duration=0.05)  # compile / load the kernels
     arm26.simulate_batch(model, U[:2], duration=0.05)
 
-    euler = copy.copy(model.mj_model)
-    euler.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    from .bench_run import machine_probe
+
     rk4 = copy.copy(model.mj_model)
     rk4.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
-    bare_euler = _bare_step_us(euler, 20000, args.repeat)
+    bare_euler = machine_probe(model, args.repeat)
     bare_rk4 = _bare_step_us(rk4, 5000, args.repeat)
 
     single, evals, steps = np.inf, 0, 0

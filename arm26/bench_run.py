@@ -48,15 +48,16 @@ TARGET_STUDY = 20 * 60.0
 PHASES = ("simulate", "optimizer", "record", "cost")
 
 
-def machine_probe(repeat: int = 3, steps: int = 20000) -> float:
-    """Microseconds of one bare Euler ``mj_step`` of the packaged arm (best of ``repeat``)."""
+def machine_probe(model=None, repeat: int = 3, steps: int = 20000) -> float:
+    """Microseconds of one bare Euler ``mj_step`` of ``model`` (default: the packaged arm),
+    best of ``repeat``: ``bench sim``'s baseline."""
     import mujoco
 
     import arm26
 
     from .bench import _bare_step_us
 
-    m = copy.copy(arm26.load_model().mj_model)
+    m = copy.copy((model or arm26.load_model()).mj_model)
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     return _bare_step_us(m, steps, repeat)
 

@@ -235,8 +235,9 @@ def _jobs_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -
     """One job description (plain, picklable) per run."""
     model = _load_model(args.model, parser)
     task = _task_dict(args, model)
-    sim = {k: v for k, v in (("time_cap", args.time_cap), ("rtol", args.rtol),
-                             ("timestep", args.max_step)) if v is not None}
+    from .sim import given_settings
+
+    sim = given_settings(args.time_cap, args.rtol, args.max_step)
     return [{"cost": key, "optimizer": args.optimizer, "iters": args.iters, "n_init": args.init,
              "beta": args.beta, "restarts": args.restarts, "seed": args.seed,
              "batch_size": args.batch, "task": task, "duration": args.duration_s,

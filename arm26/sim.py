@@ -106,6 +106,14 @@ def named_settings(settings: dict, defaults: dict | None = None) -> dict:
     return out
 
 
+def given_settings(time_cap: float | None = None, rtol: float | None = None,
+                   max_step: float | None = None) -> dict:
+    """The simulate keywords of the command-line options given (None: not given); the largest
+    step, ``--max-step``, is simulate's ``timestep``."""
+    given = (("time_cap", time_cap), ("rtol", rtol), ("timestep", max_step))
+    return {k: float(v) for k, v in given if v is not None}
+
+
 def recorded_settings(settings: dict) -> dict:
     """The simulate keywords that re-make an episode or run from its recorded ``settings``
     (a trajectory's meta or a run's ``sim``): a record that names neither integrator setting

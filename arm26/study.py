@@ -259,9 +259,9 @@ def task_of(run: StudyRun, settings: Settings, model: ArmModel) -> Task:
 
 
 def _sim(settings: Settings) -> dict:
-    given = (("time_cap", settings.time_cap), ("rtol", settings.rtol),
-             ("timestep", settings.max_step))
-    return {k: float(v) for k, v in given if v is not None}
+    from .sim import given_settings
+
+    return given_settings(settings.time_cap, settings.rtol, settings.max_step)
 
 
 def _cost_options(settings: Settings) -> dict:

@@ -23,11 +23,10 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+from reference_optimum import score_movement
 
 import arm26
-from arm26 import costs as _costs
 from arm26.feasible import DEFAULT_TOL, feasible_set
-from arm26.rest import rest_postures
 from arm26.tasks import PointToManifold
 
 
@@ -64,15 +63,12 @@ def candidates(folders: list[str], refs: list[str]) -> dict[str, list[dict]]:
 
 
 def rescore(model, cost: str, u: np.ndarray, tol: float = DEFAULT_TOL) -> tuple[float, str]:
-    """(J_opt at today's defaults, "ok") or (nan, why the movement does not fulfil the task)."""
+    """(J_opt at today's defaults, "ok") or (nan, why the movement does not fulfil the task):
+    as reference_optimum.py scores a point inside the band."""
     task = PointToManifold.for_model(model)
     if not feasible_set(model, task, tol).feasible(u[None])[0]:
         return math.nan, "rest posture off the band"
-    traj = arm26.simulate(model, u)
-    gap = float(np.linalg.norm(traj.hand[-1] - rest_postures(model, u[None]).hand[0]))
-    if traj.status.startswith("failed") or gap > tol:
-        return math.nan, f"{traj.status}, {1e3 * gap:.1f} mm from its rest posture"
-    return float(_costs.terms(cost, traj, task)["J_opt"]), "ok"
+    return score_movement(model, cost, task, u, tol)
 
 
 def main(argv: list[str] | None = None) -> int:

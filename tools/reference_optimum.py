@@ -32,6 +32,17 @@ from arm26.rest import rest_postures
 from arm26.tasks import PointToManifold
 
 
+def score_movement(model, cost: str, task, u: np.ndarray, tol: float = DEFAULT_TOL
+                   ) -> tuple[float, str]:
+    """(J_opt, "ok") of the movement of ``u`` if it comes to rest where its rest posture was
+    checked (within ``tol``), else (nan, why not)."""
+    traj = arm26.simulate(model, u)
+    gap = float(np.linalg.norm(traj.hand[-1] - rest_postures(model, u[None]).hand[0]))
+    if traj.status.startswith("failed") or gap > tol:
+        return math.nan, f"{traj.status}, {1e3 * gap:.1f} mm from its rest posture"
+    return float(_costs.terms(cost, traj, task)["J_opt"]), "ok"
+
+
 class Objective:
     """J_opt of the projected stimulation (penalised where the task is not fulfilled)."""
 
@@ -60,13 +71,10 @@ class Objective:
             if not p.success:
                 return self.penalty()
             u = p.u
-        traj = arm26.simulate(self.model, u)
+        J, _ = score_movement(self.model, self.cost, self.task, u, self.tol)
         self.n_sim += 1
-        rest = rest_postures(self.model, u[None])
-        gap = float(np.linalg.norm(traj.hand[-1] - rest.hand[0]))
-        if traj.status.startswith("failed") or gap > self.tol:
+        if not math.isfinite(J):
             return self.penalty()
-        J = float(_costs.terms(self.cost, traj, self.task)["J_opt"])
         self.hi, self.lo = max(self.hi, J), min(self.lo, J)
         self.history.append(J)
         if J < self.best[0]:

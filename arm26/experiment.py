@@ -4,15 +4,18 @@
 (``python -m arm26.run``) and sweeps share it::
 
     u_k = optimiser.ask()                         # BO: GP-UCB; or uniform random testing
-    traj_k = simulate(model, u_k, duration)       # a batch when several u are known at once
+    traj_k = simulate(model, u_k, duration)       # one at a time, also when several are asked
     J_k = task.constraint(traj_k) + 0.01 J_opt    # arm26.costs.terms
     optimiser.tell(u_k, J_k); recorder.write_episode(k, traj_k, summary_k)
 
 Budget: ``n_init + iters`` episodes (paper: 10 + 600), for both optimisers. Bayesian optimisation
-asks its ``n_init`` uniform initial points as one batch (``ask_batch``) and simulates them with
-:func:`arm26.simulate_batch`, then asks one point per iteration (``batch_size`` > 1: several per
-iteration by the optimiser's constant-liar batch, a deviation from the paper). Random search asks
-``chunk`` points at a time (identical to single asks) and simulates each chunk as a batch.
+asks its ``n_init`` uniform initial points as one batch (``ask_batch``), then one point per
+iteration (``batch_size`` > 1: several per iteration by the optimiser's constant-liar batch, a
+deviation from the paper). Random search asks ``chunk`` points at a time (identical to single
+asks). The points of an ask are simulated one after the other by :func:`arm26.simulate`, not by
+:func:`arm26.simulate_batch`: the same trajectories bit for bit, and faster for asks of this size
+on two cores (docs/simulation.md: 54 against 78 ms per episode on one thread, 47 against 59 ms
+on two, on the study's random-testing episodes).
 
 Failed episodes. An episode whose simulation failed (status ``failed:...``), or whose cost could
 not be computed or is not finite, is told a finite penalty instead (the optimiser never sees NaN):
@@ -103,7 +106,7 @@ DEFAULT_ARD = True
 #: (optim.BayesianOptimizer's ``polish_ftol``); runs recorded without the key used 1e-9.
 DEFAULT_POLISH_FTOL = 1e-9
 _OLD_POLISH_FTOL = 1e-9
-#: Default number of points per random-search ask (one simulate_batch call each).
+#: Default number of points per random-search ask.
 RANDOM_CHUNK = 10
 #: Number of best episodes whose trajectories the result keeps (five best hand paths).
 N_TOP = 5
@@ -524,16 +527,23 @@ def _evaluate(key: str, traj: Trajectory, task: Task, config: dict, st: _State,
 
 
 def _simulate(model: ArmModel, U: np.ndarray, duration: float | None,
-              sim: dict) -> list[Trajectory]:
-    """One episode per row of U: simulate_batch for several, simulate for one; ``sim`` as a
-    run records it (a run file older than the integrator defaults of 2026-12-17 names neither
-    rtol nor timestep: it continues with the settings it was made with)."""
-    from .sim import recorded_settings, simulate, simulate_batch
+              sim: dict) -> list[tuple[Trajectory, float]]:
+    """One episode per row of U, each by :func:`arm26.simulate`, with its wall time [s]; ``sim``
+    as a run records it (a run file older than the integrator defaults of 2026-12-17 names
+    neither rtol nor timestep: it continues with the settings it was made with).
+
+    Not :func:`arm26.simulate_batch`, though the trajectories would be the same bit for bit: for
+    the 1-10 points of an ask its lockstep is slower on two cores (its episodes end at different
+    times, and the ones left are finished on one thread; docs/simulation.md)."""
+    from .sim import recorded_settings, simulate
 
     sim = recorded_settings(sim)
-    if U.shape[0] == 1:
-        return [simulate(model, U[0], duration, **sim)]
-    return simulate_batch(model, U, duration, **sim)
+    out = []
+    for u in U:
+        t0 = time.perf_counter()
+        traj = simulate(model, u, duration, **sim)
+        out.append((traj, time.perf_counter() - t0))
+    return out
 
 
 #: Signals that stop a run cleanly (after the episode in flight): Ctrl-C, kill, hang-up.
@@ -686,16 +696,14 @@ def _run_loop(model: ArmModel, task: Task, config: dict, writer: RunWriter, st: 
         pts, g, pos0, info, t_ask = _next_ask(config, st, total - st.n_done)
         clock.optimizer += t_ask
         pts = pts[:total - st.n_done]
-        t0 = time.perf_counter()
-        trajs = _simulate(model, pts, config["duration"], config["sim"])
-        t_sim = time.perf_counter() - t0
-        clock.simulate += t_sim
+        simulated = _simulate(model, pts, config["duration"], config["sim"])
+        clock.simulate += sum(t for _, t in simulated)
         with clock.measure("cost"):
             rests = rest_postures(model, pts)
-        for j, traj in enumerate(trajs):
+        for j, (traj, t_sim) in enumerate(simulated):
             fields = _episode(key, traj, task, config, st, pts[j], rests[j], clock)
             opt_info: dict[str, Any] = {"group": g, "pos": pos0 + j, "size": pos0 + len(pts)}
-            timing: dict[str, Any] = {"simulate": t_sim / len(pts), "batch": len(pts)}
+            timing: dict[str, Any] = {"simulate": t_sim, "batch": len(pts)}
             if j == 0 and info is not None:
                 opt_info.update(info)
                 timing["ask"] = t_ask
@@ -891,7 +899,7 @@ def run_experiment(
         path: the run file to create (instead of a name in ``out_dir``).
         sim: extra keywords of :func:`arm26.simulate` (rtol, time_cap, sample_dt, ...).
         batch_size: BO points per iteration after the initial design (1: the paper).
-        chunk: random-search points per ask / simulate_batch call.
+        chunk: random-search points per ask.
         cost_options: keywords of the cost function (e.g. ``smoothness="jerk"``).
         fsync: sync the run file to disk in the background, at most once a second (power-loss
             safety; a killed process loses only the episode in flight either way; see

@@ -87,7 +87,7 @@ def _parser() -> argparse.ArgumentParser:
       "--beta 0.01 --min-distance 0 --no-ard is the paper's optimiser)")
     a("--seed", type=int, help="optimiser seed (default 0)")
     a("--batch", type=int, help="BO points per iteration (default 1, the paper; >1 uses the "
-      "constant-liar batch and simulates each batch together)")
+      "constant-liar batch)")
     a("--constraint", choices=("task", "penalty"),
       help="how the task enters: 'task' (default) = a constraint: only stimulations whose rest "
       "posture puts the hand within --tol of the bar (or point) are tried, and J_opt is "

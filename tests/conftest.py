@@ -53,12 +53,12 @@ def failing_simulation(monkeypatch):
 
     def failing(model, U, duration, sim):
         out = []
-        for tr in real(model, U, duration, sim):
+        for tr, seconds in real(model, U, duration, sim):
             calls[0] += 1
             if calls[0] in (1, 4):
                 tr = dataclasses.replace(tr, status="failed:nonfinite",
                                          hand=np.full_like(tr.hand, np.nan))
-            out.append(tr)
+            out.append((tr, seconds))
         return out
 
     monkeypatch.setattr(experiment, "_simulate", failing)

@@ -112,8 +112,15 @@ def test_initial_design_is_one_batch_then_single_asks(default_model, tmp_path, m
     assert [g["group"] for g in groups] == [0, 0, 0, 0, 1, 2, 3]
     assert "points" in groups[0] and "state" in groups[0] and "state" not in groups[1]
     sizes.clear()
-    _run(default_model, tmp_path, optimizer="random", n_init=2, iters=11, chunk=5)
+    rnd = _run(default_model, tmp_path, optimizer="random", n_init=2, iters=11, chunk=5)
     assert sizes == [5, 5, 3]
+    # each point of an ask is simulated on its own (simulate, not simulate_batch) and records
+    # its own time; together they are the run's simulation time
+    timing = [e["timing"] for e in read_run(rnd.path).episodes]
+    assert [t["batch"] for t in timing] == [5] * 10 + [3] * 3
+    assert len({t["simulate"] for t in timing[:5]}) == 5
+    assert sum(t["simulate"] for t in timing) == pytest.approx(rnd.timings["simulate"],
+                                                                rel=1e-9)
 
 
 def test_random_search_matches_the_optimizer(default_model, tmp_path):

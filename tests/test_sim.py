@@ -221,7 +221,8 @@ def test_recorded_settings_name_the_integrator_and_old_records_mean_the_old_defa
     assert (tr.meta["rtol"], tr.meta["timestep"]) == (sim.DEFAULT_RTOL, sim.DEFAULT_MAX_STEP)
     assert (sim.DEFAULT_RTOL, sim.DEFAULT_MAX_STEP) == (1e-7, 0.02)
     assert sim.LEGACY_SETTINGS == {"rtol": 1e-6, "timestep": 0.005}
-    [old] = _simulate(default_model, np.array([u]), 0.05, {})
+    [(old, seconds)] = _simulate(default_model, np.array([u]), 0.05, {})
+    assert seconds > 0.0
     assert (old.meta["rtol"], old.meta["timestep"]) == (1e-6, 0.005)
     assert old.meta["steps"] != tr.meta["steps"]                  # the settings took effect
     tr.meta.update(rtol=1e-6, timestep=None)                     # as a file of before records it

@@ -72,7 +72,8 @@ EPISODE_FIELDS: dict = {
     "opt": ({"group": ("integer", "ask the episode came from"),
              "pos": ("integer", "its position in the ask"), "size": ("integer", "ask size")},
             "optimiser bookkeeping (its state: a resume rebuilds the optimiser from it)"),
-    "timing": ({"simulate": ("number", "[s]"), "batch": ("integer", ""),
+    "timing": ({"simulate": ("number", "this episode's simulation [s]"),
+                "batch": ("integer", "episodes of its ask"),
                 "ask": ("number", "[s]")}, "where the episode's time went"),
     "literals": _LITERALS,
 }

@@ -24,6 +24,13 @@ shared virtual machine's speed changed by up to ~1.4x within an evening (docs/ru
 probe documents a sitting's single-core speed; it cannot see contention that comes and goes
 during a run, so the ratio against the baseline timed in the same sitting is the figure to
 compare between sittings.
+
+A study has no baseline in the same sitting (it takes 25 min), so ``study --baseline OLD``
+compares it run by run with an earlier study's folder instead (``--existing NEW``: two finished
+studies, nothing run). The runs are deterministic, so a run whose best J and episode count
+match made the same work: where every phase took the same factor longer, the machine was
+slower (on 2026-12-18 the probe read the same before and after a study whose runs took a
+median 1.10x as long); a phase apart from the others is the code.
 """
 
 from __future__ import annotations
@@ -206,6 +213,68 @@ def study_summary(runs: Path) -> dict:
     return {"n": len(totals), "sum": sum(totals), "max": max(totals), "min": min(totals)}
 
 
+def compare_studies(new_runs: Path, old_runs: Path) -> dict:
+    """Run-by-run comparison of two studies' ``runs/`` folders (run JSONs of the same name).
+
+    Returns ``n`` (runs in both), ``same`` (how many made the same work: equal best J_total
+    and episode count), the median ratio new / old of each phase and of the total over those
+    ``same`` runs (all runs if none is), the total ratio's range, the ids of the runs whose
+    results differ, and every run's ratios (``runs``: {id: {phase: ratio}}).
+    """
+    pairs = []
+    for f in sorted(new_runs.glob("*.json")):
+        g = old_runs / f.name
+        if not g.is_file():
+            continue
+        a, b = json.loads(f.read_text()), json.loads(g.read_text())
+        if "timings" not in a or "timings" not in b:
+            continue
+        same = ((a.get("best") or {}).get("J_total") == (b.get("best") or {}).get("J_total")
+                and a.get("n_episodes") == b.get("n_episodes"))
+        pairs.append((f.stem, same, a["timings"], b["timings"]))
+    if not pairs:
+        raise RuntimeError(f"{new_runs} and {old_runs}: no run in both")
+    used = [p for p in pairs if p[1]] or pairs
+
+    def ratio(key: str) -> float | None:
+        r = [p[2][key] / p[3][key] for p in used
+             if p[3].get(key) and p[2].get(key) is not None]
+        return statistics.median(r) if r else None
+
+    totals = [p[2]["total"] / p[3]["total"] for p in used]
+    per_run = {p[0]: {k: p[2][k] / p[3][k] for k in ("total", *PHASES)
+                      if p[3].get(k) and p[2].get(k) is not None} for p in pairs}
+    return {"n": len(pairs), "same": sum(p[1] for p in pairs),
+            "ratio": {k: ratio(k) for k in ("total", *PHASES)},
+            "range": (min(totals), max(totals)),
+            "differ": [p[0] for p in pairs if not p[1]], "runs": per_run}
+
+
+def _comparison_lines(c: dict, old: Path) -> list[str]:
+    r = c["ratio"]
+    phases = ", ".join(f"{name} {r[k]:.2f}x" for k, name in zip(
+        PHASES, ("simulation", "optimiser", "recording", "costs"), strict=True)
+        if r[k] is not None)
+    basis = (f"the {c['same']} runs with the same results" if c["same"] else
+             "all runs (no run has the same results: not the same work)")
+    lines = [f"against the baseline {old}: {c['n']} runs in both, {c['same']} with the same "
+             "best J and episodes",
+             f"  run time / baseline over {basis}: median {r['total']:.2f}x "
+             f"({c['range'][0]:.2f}-{c['range'][1]:.2f}x); {phases}",
+             "  (the same factor in every phase: the machine; one phase apart: the code)"]
+    if c["differ"]:
+        shown = ", ".join(c["differ"][:5]) + (" ..." if len(c["differ"]) > 5 else "")
+        lines.append(f"  results differ in {len(c['differ'])}: {shown}")
+    return lines
+
+
+def _study_folder(p: argparse.ArgumentParser, path: str, what: str) -> Path:
+    runs = Path(path) / "runs"
+    if not runs.is_dir():
+        p.error(f"{what} {path}: no runs/ folder (a study's --out)")
+    return Path(path)
+
+
 def _option(argv: Sequence[str], name: str) -> str | None:
     """The value given to ``name`` in ``argv`` (``name V`` or ``name=V``; the last wins)."""
     value = None
@@ -225,6 +294,10 @@ def _study_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
     p.add_argument("--out", help="study folder, kept (default: a temporary one, removed)")
     p.add_argument("--check", action="store_true", help="exit 1 if the target is missed")
+    p.add_argument("--baseline", metavar="OLD", help="an earlier study's folder: compare the "
+                   "runs' times with its runs, run by run (same results: same work)")
+    p.add_argument("--existing", metavar="NEW", help="with --baseline: compare this finished "
+                   "study's folder instead of making one")
     return p
 
 
@@ -236,6 +309,13 @@ def bench_study(argv: list[str]) -> int:
         p.error("--jobs must be >= 1")
     if "--report-only" in paper_args or "--shard" in paper_args or "--list" in paper_args:
         p.error("--report-only, --shard and --list make no study to time")
+    old = None if args.baseline is None else _study_folder(p, args.baseline, "--baseline")
+    if args.existing is not None:
+        if old is None:
+            p.error("--existing compares with --baseline OLD: give both")
+        new = _study_folder(p, args.existing, "--existing")
+        print("\n".join(_comparison_lines(compare_studies(new / "runs", old / "runs"), old)))
+        return 0
     budget = {"--quick", "--iters", "--init", "--repeats", "--compare", "--time-cap",
               "--fixed-duration"}
     full = (not budget & {a.split("=")[0] for a in paper_args}
@@ -258,6 +338,7 @@ def bench_study(argv: list[str]) -> int:
             raise
         after = machine_probe()
         s = study_summary(out / "runs")
+        compared = None if old is None else compare_studies(out / "runs", old / "runs")
     if args.out:                                   # its summary and the files it wrote
         print(t["stdout"], end="")
     print()
@@ -269,6 +350,8 @@ def bench_study(argv: list[str]) -> int:
           f"(mean {s['sum'] / s['n']:.1f} s)")
     print(f"  jobs x wall / sum of the runs: {args.jobs * t['wall'] / s['sum']:.2f} "
           "(1.00: no core idle; above: start-up, report and an idle core at the end)")
+    if compared is not None:
+        print("\n".join(_comparison_lines(compared, old)))
     line, met = target_line(t["wall"] / 60, TARGET_STUDY / 60, "min", full and args.jobs == 2,
                             "the full task-mode study with --jobs 2")
     print(line)

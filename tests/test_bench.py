@@ -152,3 +152,41 @@ def test_option_value():
     assert _option(["--constraint", "penalty"], "--constraint") == "penalty"
     assert _option(["--quiet", "--constraint=task"], "--constraint") == "task"
     assert _option(["--model", "penalty.xml"], "--constraint") is None
+
+
+def test_compare_studies_run_by_run(tmp_path, capsys):
+    """bench study --baseline: the median ratios over the runs with the same results, the
+    runs whose results differ named; --existing compares two finished studies."""
+    from arm26.bench_run import compare_studies
+
+    def write(folder, name, total, sim, J, n=610):
+        (folder / "runs").mkdir(parents=True, exist_ok=True)
+        t = {"total": total, "simulate": sim, "optimizer": total - sim - 1.0, "record": 0.5,
+             "cost": 0.5}
+        (folder / "runs" / f"{name}.json").write_text(json.dumps(
+            {"timings": t, "best": {"J_total": J}, "n_episodes": n}))
+
+    old, new = tmp_path / "old", tmp_path / "new"
+    for name, total, J in (("a", 50.0, 7.0), ("b", 60.0, 8.0), ("c", 40.0, 9.0)):
+        write(old, name, total, total / 2, J)
+    write(new, "a", 55.0, 27.5, 7.0)          # 1.1x in every phase but record and cost
+    write(new, "b", 66.0, 33.0, 8.0)
+    write(new, "c", 20.0, 10.0, 9.5)          # other results: not the same work
+    write(new, "d", 10.0, 5.0, 1.0)           # not in the baseline
+    c = compare_studies(new / "runs", old / "runs")
+    assert c["n"] == 3 and c["same"] == 2 and c["differ"] == ["c"]
+    assert c["ratio"]["total"] == pytest.approx(1.1) and c["ratio"]["simulate"] == (
+        pytest.approx(1.1))
+    assert c["ratio"]["record"] == pytest.approx(1.0) and c["range"] == (
+        pytest.approx(1.1), pytest.approx(1.1))
+    assert c["runs"]["c"]["total"] == pytest.approx(0.5)
+    assert main(["study", "--baseline", str(old), "--existing", str(new)]) == 0
+    out = capsys.readouterr().out
+    assert "3 runs in both, 2 with the same best J and episodes" in out
+    assert "median 1.10x" in out and "results differ in 1: c" in out
+    with pytest.raises(RuntimeError, match="no run in both"):
+        compare_studies(new / "runs", tmp_path / "none")
+    for argv in (["study", "--existing", str(new)], ["study", "--baseline", str(tmp_path)]):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 2

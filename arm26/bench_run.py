@@ -234,18 +234,18 @@ def compare_studies(new_runs: Path, old_runs: Path) -> dict:
         pairs.append((f.stem, same, a["timings"], b["timings"]))
     if not pairs:
         raise RuntimeError(f"{new_runs} and {old_runs}: no run in both")
-    used = [p for p in pairs if p[1]] or pairs
+    per_run = {name: {k: new[k] / old[k] for k in ("total", *PHASES)
+                      if old.get(k) and new.get(k) is not None}
+               for name, _, new, old in pairs}
+    used = [per_run[name] for name, same, _, _ in pairs if same] or list(per_run.values())
 
-    def ratio(key: str) -> float | None:
-        r = [p[2][key] / p[3][key] for p in used
-             if p[3].get(key) and p[2].get(key) is not None]
+    def median(key: str) -> float | None:
+        r = [run[key] for run in used if key in run]
         return statistics.median(r) if r else None
 
-    totals = [p[2]["total"] / p[3]["total"] for p in used]
-    per_run = {p[0]: {k: p[2][k] / p[3][k] for k in ("total", *PHASES)
-                      if p[3].get(k) and p[2].get(k) is not None} for p in pairs}
+    totals = [run["total"] for run in used]  # every run JSON's timings have a total
     return {"n": len(pairs), "same": sum(p[1] for p in pairs),
-            "ratio": {k: ratio(k) for k in ("total", *PHASES)},
+            "ratio": {k: median(k) for k in ("total", *PHASES)},
             "range": (min(totals), max(totals)),
             "differ": [p[0] for p in pairs if not p[1]], "runs": per_run}
 

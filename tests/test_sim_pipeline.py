@@ -216,8 +216,8 @@ def test_threads_keyword(default_model):
 
 
 def test_worker_processes_simulate_on_one_thread(monkeypatch):
-    """run --jobs / paper --jobs: each worker process runs its episodes sequentially, and its
-    batches on one thread."""
+    """run --jobs / paper --jobs: each worker process runs its episodes sequentially, and any
+    simulate_batch call in it (a user's code; a run itself uses simulate) on one thread."""
     from arm26 import run
 
     monkeypatch.setattr(sim, "DEFAULT_THREADS", 2)
@@ -227,7 +227,7 @@ def test_worker_processes_simulate_on_one_thread(monkeypatch):
     monkeypatch.setattr(run, "_CANCEL", None)
     run._init_worker("queue", "cancel")
     assert sim.DEFAULT_THREADS == 1
-    assert sim.DEFAULT_BATCH_THREADS == 1  # and its batches (random search, initial designs)
+    assert sim.DEFAULT_BATCH_THREADS == 1  # and any simulate_batch there (runs use simulate)
 
 
 @pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="no fork")
